@@ -1,0 +1,1 @@
+"""Residual reinforcement-learning agents on top of MSMC (Stable-Baselines3)."""

@@ -1,0 +1,1 @@
+"""Classical controllers for the cable robot as deterministic batched policies."""

@@ -1,0 +1,65 @@
+"""Four-cable suspended robot in wind: physics, wind field, scenarios and Gymnasium envs.
+
+``import cable_env`` registers ``CableRobot-v0`` (single env, with a native
+``vector_entry_point``)::
+
+    import gymnasium as gym
+    import cable_env
+
+    env = gym.make("CableRobot-v0", scenario="paper")
+    envs = gym.make_vec("CableRobot-v0", num_envs=64, vectorization_mode="vector_entry_point")
+"""
+
+from gymnasium.envs.registration import register, registry
+
+from cable_env.allocation import Allocation, distribute_tensions, static_tensions
+from cable_env.observation import decode_observation
+from cable_env.params import PlantParams, SensorParams, TaskParams
+from cable_env.scenarios import (
+    DEFAULT_SCENARIO,
+    RandomGustScenarios,
+    Scenario,
+    ScenarioError,
+    get_scenario,
+    load_scenario,
+    register_scenario,
+    resolve_scenario,
+    scenario_names,
+)
+from cable_env.trajectories import TRAJECTORIES, make_trajectory
+from cable_env.wind import WindSpec
+
+__version__ = "0.1.0"
+
+ENV_ID = "CableRobot-v0"
+
+if ENV_ID not in registry:
+    # No max_episode_steps: every scenario has its own duration and the env truncates itself.
+    register(
+        id=ENV_ID,
+        entry_point="cable_env.env:CableRobotEnv",
+        vector_entry_point="cable_env.vector_env:CableRobotVectorEnv",
+    )
+
+__all__ = [
+    "DEFAULT_SCENARIO",
+    "ENV_ID",
+    "TRAJECTORIES",
+    "Allocation",
+    "PlantParams",
+    "RandomGustScenarios",
+    "Scenario",
+    "ScenarioError",
+    "SensorParams",
+    "TaskParams",
+    "WindSpec",
+    "decode_observation",
+    "distribute_tensions",
+    "get_scenario",
+    "load_scenario",
+    "make_trajectory",
+    "register_scenario",
+    "resolve_scenario",
+    "scenario_names",
+    "static_tensions",
+]

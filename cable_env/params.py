@@ -1,0 +1,182 @@
+"""Parameters of the plant, the sensors and the task, as frozen dataclasses in SI units.
+
+Every default is the value of ``DESIGN.md`` §1 and carries its source in the field comment.
+The compiled kernels do not read these objects: :func:`plant_row` flattens a
+:class:`PlantParams` into the float row laid out in :mod:`cable_env.layout`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from cable_env import layout as L
+
+__all__ = ["PlantParams", "SensorParams", "TaskParams", "plant_row"]
+
+
+def _require(condition: bool, owner: str, field: str, message: str) -> None:
+    if not condition:
+        raise ValueError(f"{owner}.{field}: {message}")
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """The four-cable suspended robot: geometry, payload, winches, air and timing.
+
+    Pulleys sit at the corners of the frame at height ``pulley_height``:
+    B1 = (0, 0, H), B2 = (a, 0, H), B3 = (a, b, H), B4 = (0, b, H) (paper Fig. 2).
+    """
+
+    frame_length: float = 20.0  # a, m along x (paper §4)
+    frame_width: float = 12.0  # b, m along y (paper §4)
+    pulley_height: float = 10.0  # H, m (our choice; the paper is silent)
+    mass: float = 5.0  # m, kg payload (paper §4)
+    gravity: float = 9.8  # g, m/s² (paper §4)
+    tension_min: float = 5.0  # N, ≈0.1 m g: cables stay taut (scaled from CASPR robot files)
+    tension_max: float = 250.0  # N, ≈5 m g winch limit (scaled from CASPR robot files)
+    actuator_tau: float = 0.05  # s, first-order winch tension lag; 0 disables (assumption)
+    air_density: float = 1.25  # rho, kg/m³ (paper §2.2)
+    drag_coefficient: float = 1.2  # C_d, wind shape coefficient (paper §2.2)
+    area: float = 0.5  # A, m² windward area of the load (our choice; the paper is silent)
+    damping: float = 0.0  # N·s/m, optional viscous damping on the payload velocity
+    extra_force: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N, optional constant force
+    dt: float = 0.01  # s, control step (100 Hz); the tension command is held over it
+    substeps: int = 10  # RK4 physics steps per control step (h = dt / substeps = 1 ms)
+
+    def __post_init__(self) -> None:
+        owner = "PlantParams"
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "extra_force":
+                _require(
+                    len(value) == 3 and all(math.isfinite(float(v)) for v in value),
+                    owner,
+                    f.name,
+                    f"must be three finite numbers, got {value!r}",
+                )
+                object.__setattr__(self, f.name, tuple(float(v) for v in value))
+            elif f.name == "substeps":
+                _require(
+                    isinstance(value, int) and not isinstance(value, bool) and value >= 1,
+                    owner,
+                    f.name,
+                    f"must be a positive integer, got {value!r}",
+                )
+            else:
+                _require(
+                    isinstance(value, (int, float))
+                    and not isinstance(value, bool)
+                    and math.isfinite(value),
+                    owner,
+                    f.name,
+                    f"must be a finite number, got {value!r}",
+                )
+                object.__setattr__(self, f.name, float(value))
+        for name in ("frame_length", "frame_width", "pulley_height", "mass", "dt"):
+            _require(getattr(self, name) > 0, owner, name, "must be positive")
+        for name in ("gravity", "air_density", "drag_coefficient", "area", "damping"):
+            _require(getattr(self, name) >= 0, owner, name, "must be non-negative")
+        _require(self.actuator_tau >= 0, owner, "actuator_tau", "must be non-negative")
+        _require(self.tension_min > 0, owner, "tension_min", "must be positive (cables only pull)")
+        _require(
+            self.tension_max > self.tension_min,
+            owner,
+            "tension_max",
+            f"must exceed tension_min = {self.tension_min}",
+        )
+
+    @property
+    def pulleys(self) -> np.ndarray:
+        """Cable exit points B_k, shape (4, 3), m."""
+        a, b, h = self.frame_length, self.frame_width, self.pulley_height
+        return np.array([[0.0, 0.0, h], [a, 0.0, h], [a, b, h], [0.0, b, h]])
+
+    @property
+    def h(self) -> float:
+        """Physics (RK4) step, s."""
+        return self.dt / self.substeps
+
+    @property
+    def drag_gain(self) -> float:
+        """½ ρ C_d A, kg/m: the wind force is drag_gain · ‖v_rel‖ · v_rel."""
+        return 0.5 * self.air_density * self.drag_coefficient * self.area
+
+    @property
+    def weight(self) -> float:
+        """m g, N."""
+        return self.mass * self.gravity
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    """Additive white Gaussian measurement noise, drawn once per control step."""
+
+    position_std: float = 0.0  # m
+    velocity_std: float = 0.0  # m/s
+    tension_std: float = 0.0  # N
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            _require(
+                isinstance(value, (int, float))
+                and not isinstance(value, bool)
+                and math.isfinite(value)
+                and value >= 0,
+                "SensorParams",
+                f.name,
+                f"must be a non-negative number, got {value!r}",
+            )
+            object.__setattr__(self, f.name, float(value))
+
+    @property
+    def noisy(self) -> bool:
+        return self.position_std > 0 or self.velocity_std > 0 or self.tension_std > 0
+
+
+@dataclass(frozen=True)
+class TaskParams:
+    """Reward weights, the failure bound and the wrench-mode scale of the environment."""
+
+    error_scale: float = 0.1  # m; reward term −‖e‖ / error_scale
+    tv_weight: float = 0.1  # reward weight of Σ_k |ΔT_cmd,k| / (T_max − T_min)
+    failure_penalty: float = 100.0  # subtracted once on termination
+    max_error: float = 2.0  # m; ‖q − q_d‖ beyond this terminates the episode
+    wrench_scale: float = 200.0  # N per unit of the wrench action, per axis
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            _require(
+                isinstance(value, (int, float))
+                and not isinstance(value, bool)
+                and math.isfinite(value)
+                and value >= 0,
+                "TaskParams",
+                f.name,
+                f"must be a non-negative number, got {value!r}",
+            )
+            object.__setattr__(self, f.name, float(value))
+        for name in ("error_scale", "max_error", "wrench_scale"):
+            _require(getattr(self, name) > 0, "TaskParams", name, "must be positive")
+
+
+def plant_row(params: PlantParams) -> np.ndarray:
+    """Flatten ``params`` into the kernels' plant row (see :mod:`cable_env.layout`)."""
+    row = np.zeros(L.P_SIZE)
+    row[L.P_MASS] = params.mass
+    row[L.P_GRAVITY] = params.gravity
+    row[L.P_DRAG] = params.drag_gain
+    row[L.P_DAMPING] = params.damping
+    row[L.P_FEXT : L.P_FEXT + 3] = params.extra_force
+    row[L.P_TMIN] = params.tension_min
+    row[L.P_TMAX] = params.tension_max
+    # Exact discretisation of T' = (T_cmd − T)/tau over half and whole RK4 steps.
+    if params.actuator_tau > 0:
+        row[L.P_LAG_HALF] = math.exp(-0.5 * params.h / params.actuator_tau)
+        row[L.P_LAG_FULL] = math.exp(-params.h / params.actuator_tau)
+    row[L.P_PULLEYS : L.P_PULLEYS + 12] = params.pulleys.ravel()
+    return row

@@ -1,0 +1,305 @@
+"""A batch of N robots: the arrays, the random draws, and calls into the compiled kernel.
+
+Both :class:`~cable_env.env.CableRobotEnv` (N = 1) and
+:class:`~cable_env.vector_env.CableRobotVectorEnv` are thin adapters over this class, so
+one robot of a vector env and a single env seeded alike produce identical numbers.
+
+Randomness: robot i draws everything from its own generator ``rngs[i]`` (the single
+env's ``np_random``), in a fixed order at reset (scenario choice, the random wind
+component's R and φ_n, the stationary turbulence start, a block of noise). Turbulence
+increments and sensor noise for the next ``noise_chunk`` control steps are drawn as one
+block per robot and refilled when used up, which keeps the Python work per step
+independent of N.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cable_env import layout as L
+from cable_env.allocation import PARALLEL_MIN_BATCH
+from cable_env.kernel import KERNEL_WORK, reset_robots, step_parallel, step_serial
+from cable_env.params import PlantParams, TaskParams, plant_row
+from cable_env.scenarios import Scenario as _Scenario
+from cable_env.scenarios import ScenarioLike, resolve_scenario
+
+__all__ = ["ACTION_MODES", "EncodedScenario", "ScenarioPool", "Simulation"]
+
+ACTION_MODES = ("tension", "wrench")
+NOISE_CHUNK = 100  # control steps of noise drawn at once per robot
+
+
+@dataclass(frozen=True)
+class EncodedScenario:
+    """A concrete scenario flattened into kernel rows (computed once per scenario)."""
+
+    scenario: _Scenario
+    plant: np.ndarray
+    wind: np.ndarray
+    episode: np.ndarray
+    sigma: np.ndarray  # stationary turbulence std (u, v, w), m/s
+    q0: np.ndarray
+    qd0: np.ndarray
+
+    @property
+    def turbulent(self) -> bool:
+        return bool(self.sigma.any())
+
+    @property
+    def noisy(self) -> bool:
+        return self.scenario.sensor.noisy
+
+
+@functools.lru_cache(maxsize=512)
+def encode_scenario(scenario: _Scenario) -> EncodedScenario:
+    p = scenario.plant
+    episode = np.zeros(L.E_SIZE)
+    episode[L.E_STEPS] = scenario.steps
+    episode[L.E_POS_STD] = scenario.sensor.position_std
+    episode[L.E_VEL_STD] = scenario.sensor.velocity_std
+    episode[L.E_TEN_STD] = scenario.sensor.tension_std
+    kind, traj = scenario.trajectory.encode()
+    episode[L.E_TRAJ_KIND] = kind
+    episode[L.E_TRAJ :] = traj
+    q0, qd0 = scenario.initial_state()
+    wind = scenario.wind.encode(p.dt)
+    return EncodedScenario(
+        scenario=scenario,
+        plant=plant_row(p),
+        wind=wind,
+        episode=episode,
+        sigma=wind[L.W_TURB_SIGMA : L.W_TURB_SIGMA + 3].copy(),
+        q0=q0,
+        qd0=qd0,
+    )
+
+
+class ScenarioPool:
+    """What an environment draws its episodes from: one scenario, a generator, or several.
+
+    With several entries each reset picks one uniformly with the robot's generator; a
+    generator entry is then sampled with the same generator.
+    """
+
+    def __init__(self, spec: str | Path | ScenarioLike | Sequence[str | Path | ScenarioLike]):
+        if isinstance(spec, (str, Path, _Scenario)) or hasattr(spec, "sample"):
+            entries = [resolve_scenario(spec)]
+        else:
+            entries = [resolve_scenario(s) for s in spec]
+        if not entries:
+            raise ValueError("scenario: an empty list of scenarios")
+        first = entries[0]
+        for other in entries[1:]:
+            if other.nominal != first.nominal:
+                raise ValueError(
+                    f"scenario: {other.name!r} and {first.name!r} tell controllers different "
+                    "nominal plants; they cannot share one environment"
+                )
+            if (other.plant.dt, other.plant.substeps) != (first.plant.dt, first.plant.substeps):
+                raise ValueError(
+                    f"scenario: {other.name!r} and {first.name!r} use different control steps"
+                )
+        self.entries = entries
+        self.nominal: PlantParams = first.nominal
+        self.dt = first.plant.dt
+        self.substeps = first.plant.substeps
+
+    @property
+    def names(self) -> list[str]:
+        return [e.name for e in self.entries]
+
+    def draw(self, rng: np.random.Generator) -> _Scenario:
+        entry = (
+            self.entries[0]
+            if len(self.entries) == 1
+            else self.entries[int(rng.integers(len(self.entries)))]
+        )
+        return entry.sample(rng)
+
+
+class Simulation:
+    """State, parameters and compiled stepping of ``num_robots`` robots."""
+
+    def __init__(
+        self,
+        num_robots: int,
+        pool: ScenarioPool,
+        action_mode: str = "tension",
+        task: TaskParams | None = None,
+        noise_chunk: int = NOISE_CHUNK,
+    ) -> None:
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
+        if not isinstance(num_robots, (int, np.integer)) or num_robots < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_robots!r}")
+        n = int(num_robots)
+        self.n = n
+        self.action_mode = action_mode
+        self.action_dim = 4 if action_mode == "tension" else 3
+        self.task = task if task is not None else TaskParams()
+        self.state = np.zeros((n, L.S_SIZE))
+        self.ints = np.zeros((n, L.I_SIZE), dtype=np.int64)
+        self.ints[:, L.I_ACTIVE] = 1
+        self.plant = np.zeros((n, L.P_SIZE))
+        self.wind = np.zeros((n, L.W_SIZE))
+        self.episode = np.zeros((n, L.E_SIZE))
+        self.noise = np.zeros((n, noise_chunk, L.N_SIZE))
+        self.work = np.zeros((n, KERNEL_WORK))
+        self.rngs: list[np.random.Generator | None] = [None] * n
+        self.encoded: list[EncodedScenario | None] = [None] * n
+        self._step = step_parallel if n >= PARALLEL_MIN_BATCH else step_serial
+        self.set_pool(pool)
+
+    # ----------------------------------------------------------------------- settings
+    def set_pool(self, pool: ScenarioPool) -> None:
+        self.pool = pool
+        self.nominal = pool.nominal
+        self.nominal_row = plant_row(pool.nominal)
+        self.task_row = np.zeros(L.K_SIZE)
+        t = self.task
+        self.task_row[L.K_DT] = pool.dt
+        self.task_row[L.K_SUBSTEPS] = pool.substeps
+        self.task_row[L.K_MODE] = L.MODE_TENSION if self.action_mode == "tension" else L.MODE_WRENCH
+        self.task_row[L.K_ERROR_SCALE] = t.error_scale
+        self.task_row[L.K_TV_WEIGHT] = t.tv_weight
+        self.task_row[L.K_FAILURE_PENALTY] = t.failure_penalty
+        self.task_row[L.K_MAX_ERROR] = t.max_error
+        self.task_row[L.K_WRENCH_SCALE] = t.wrench_scale
+        self.wind_buf = np.zeros((self.n, 2 * pool.substeps + 1, 3))
+
+    @property
+    def dt(self) -> float:
+        return float(self.task_row[L.K_DT])
+
+    # -------------------------------------------------------------------------- reset
+    def _refill(self, i: int) -> None:
+        enc, rng, buf = self.encoded[i], self.rngs[i], self.noise[i]
+        chunk = buf.shape[0]
+        if enc.turbulent:
+            buf[:, L.N_TURB : L.N_TURB + 3] = rng.standard_normal((chunk, 3))
+        if enc.noisy:
+            buf[:, L.N_POS :] = rng.standard_normal((chunk, L.N_SIZE - L.N_POS))
+        self.ints[i, L.I_ROW] = 0
+
+    def reset_robots(
+        self,
+        idx: np.ndarray,
+        obs: np.ndarray,
+        out: np.ndarray,
+        q0: np.ndarray | None = None,
+        qd0: np.ndarray | None = None,
+    ) -> None:
+        """Start new episodes for robots ``idx``, writing their observation and info rows.
+
+        ``q0`` and ``qd0`` are (len(idx), 3) overrides of the scenario's start, or None.
+        """
+        for j, i in enumerate(idx):
+            rng = self.rngs[i]
+            enc = encode_scenario(self.pool.draw(rng))
+            self.encoded[i] = enc
+            self.plant[i] = enc.plant
+            self.wind[i] = enc.wind
+            self.episode[i] = enc.episode
+            r, phase = rng.uniform(-1.0, 1.0), rng.uniform(0.0, 2.0 * math.pi)
+            self.wind[i, L.W_RAND_AMP] = enc.wind[L.W_RAND_MAX] * r
+            self.wind[i, L.W_RAND_PHASE] = phase
+            s = self.state[i]
+            s[:] = 0.0
+            s[L.S_TURB : L.S_TURB + 3] = enc.sigma * rng.standard_normal(3)
+            s[L.S_Q : L.S_Q + 3] = enc.q0 if q0 is None else q0[j]
+            s[L.S_QD : L.S_QD + 3] = enc.qd0 if qd0 is None else qd0[j]
+            self.noise[i] = 0.0
+            self._refill(i)
+        reset_robots(
+            np.asarray(idx, dtype=np.int64),
+            self.state,
+            self.ints,
+            self.plant,
+            self.wind,
+            self.episode,
+            self.noise,
+            obs,
+            out,
+            self.work,
+        )
+
+    # --------------------------------------------------------------------------- step
+    def step(self, action: np.ndarray, obs: np.ndarray, out: np.ndarray) -> None:
+        """Advance every active robot one control step (``action`` is (N, action_dim))."""
+        need = self._step(
+            self.state,
+            self.ints,
+            self.plant,
+            self.nominal_row,
+            self.wind,
+            self.episode,
+            self.noise,
+            action,
+            self.task_row,
+            obs,
+            out,
+            self.work,
+            self.wind_buf,
+        )
+        if need < 0:
+            raise ValueError("action contains NaN or inf; actions must be finite")
+        if need:
+            for i in np.flatnonzero(self.ints[:, L.I_ROW] >= self.noise.shape[1]):
+                self._refill(i)
+
+    def check_start(self, q0: np.ndarray, name: str) -> None:
+        """Raise if any start position lies outside the frame or is not finite."""
+        p = self.pool.entries[0].plant
+        hi = np.array([p.frame_length, p.frame_width, p.pulley_height])
+        bad = ~np.isfinite(q0).all(axis=-1) | ((q0 <= 0) | (q0 >= hi)).any(axis=-1)
+        if bad.any():
+            raise ValueError(
+                f"options[{name!r}] = {q0[bad][0].tolist()} is outside the frame "
+                f"(0, {hi.tolist()}) m"
+            )
+
+
+# info key -> (first column, width); width 0 is a scalar, cast by INFO_SCALAR_TYPES.
+INFO_COLUMNS = {
+    "q": (L.O_Q, 3),
+    "qd": (L.O_QD, 3),
+    "q_ref": (L.O_QREF, 3),
+    "qd_ref": (L.O_QDREF, 3),
+    "qdd_ref": (L.O_QDDREF, 3),
+    "tensions": (L.O_T, 4),
+    "tensions_cmd": (L.O_TCMD, 4),
+    "wind_velocity": (L.O_WINDV, 3),
+    "wind_force": (L.O_WINDF, 3),
+    "wind_speed": (L.O_WINDSPEED, 0),
+    "feasible": (L.O_FEASIBLE, 0),
+    "wrench_error": (L.O_WRENCH_ERR, 0),
+    "error_m": (L.O_ERROR, 0),
+    "t": (L.O_TIME, 0),
+    "failure": (L.O_FAILURE, 0),
+}
+INFO_SCALAR_TYPES = {"feasible": bool, "failure": int}
+_ARRAYS = [(k, c, c + w) for k, (c, w) in INFO_COLUMNS.items() if w]
+_SCALARS = [(k, c, INFO_SCALAR_TYPES.get(k, float)) for k, (c, w) in INFO_COLUMNS.items() if not w]
+
+
+def info_from_row(o: np.ndarray) -> dict:
+    """The info dict of one robot: views into its fresh output row ``o``, and scalars."""
+    info = {k: o[a:b] for k, a, b in _ARRAYS}
+    for k, c, cast in _SCALARS:
+        info[k] = cast(o[c])
+    return info
+
+
+def info_from_rows(o: np.ndarray) -> dict:
+    """The batched info dict of an output array: arrays with a leading robot axis."""
+    info = {k: o[:, a:b] for k, a, b in _ARRAYS}
+    for k, c, cast in _SCALARS:
+        col = o[:, c]
+        info[k] = col > 0.5 if cast is bool else (col.astype(np.int64) if cast is int else col)
+    return info

@@ -1,0 +1,407 @@
+"""The wind field: the paper's four components plus turbulence and the IEC extreme gust.
+
+Wind velocity at time t (``DESIGN.md`` §2, paper eqs. 1–4):
+
+    V_w(t) = (V(t) + u(t)) d̂(t) + v(t) ĉ(t) + w(t) e_z,
+    V(t)   = V_b + Σ V_g(t) + V_r(t) + V_n(t) + V_eog(t),
+
+with heading ψ(t) = ψ_0 + ψ̇ t (the direction the wind blows toward), d̂ = (cos ψ, sin ψ, 0)
+and ĉ = (−sin ψ, cos ψ, 0). u, v, w are the along-wind, cross-wind and vertical
+turbulence, each an exactly discretised Ornstein–Uhlenbeck process
+x⁺ = a x + σ √(1 − a²) n, a = e^(−dt/T), T = L/U advected at U = max(V_b, 1 m/s),
+started from its stationary law and linearly interpolated between control steps.
+
+The random component draws R ~ U(−1, 1) and φ_n ~ U(0, 2π) once per episode from the
+environment's generator: redrawing R every step would make it white noise whose strength
+depends on the step size.
+
+Each component is a small frozen dataclass; :class:`WindSpec` composes them and encodes
+them into the float row the compiled kernel reads (:mod:`cable_env.layout`). The scalar
+``*_speed`` functions are the single implementation of each formula.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from cable_env import layout as L
+
+__all__ = [
+    "ExtremeOperatingGust",
+    "Gust",
+    "Ramp",
+    "RandomWind",
+    "Turbulence",
+    "WindSpec",
+    "simulate_turbulence",
+]
+
+KNOT = 0.514444  # m/s
+FOOT = 0.3048  # m
+TWO_PI = 2.0 * math.pi
+
+
+# --------------------------------------------------------------------------- formulas
+@njit(cache=True, inline="always")
+def gust_speed(t, start, period, amplitude):
+    """Paper eq. 2: (V_gmax / 2)(1 − cos(2π (t − t1)/T_g)) on [t1, t1 + T_g]."""
+    if t < start or t > start + period:
+        return 0.0
+    return 0.5 * amplitude * (1.0 - math.cos(TWO_PI * (t - start) / period))
+
+
+@njit(cache=True, inline="always")
+def ramp_speed(t, start, peak, hold, amplitude):
+    """Paper eq. 3: 0 → V_rmax linearly on [t_r1, t_r2], held until t_r2 + t_r3, then 0."""
+    if t < start or t > peak + hold:
+        return 0.0
+    if t <= peak:
+        return amplitude * (t - start) / (peak - start)
+    return amplitude
+
+
+@njit(cache=True, inline="always")
+def random_speed(t, amplitude, omega, phase):
+    """Paper eq. 4 with R folded into ``amplitude``: V_nmax R cos(ω_n t + φ_n)."""
+    return amplitude * math.cos(omega * t + phase)
+
+
+@njit(cache=True, inline="always")
+def eog_speed(t, start, period, amplitude):
+    """IEC 61400-1 extreme operating gust: −0.37 V_gust sin(3πτ/T)(1 − cos(2πτ/T))."""
+    if t < start or t > start + period:
+        return 0.0
+    tau = (t - start) / period
+    return -0.37 * amplitude * math.sin(3.0 * math.pi * tau) * (1.0 - math.cos(TWO_PI * tau))
+
+
+@njit(cache=True)
+def wind_speed_one(w, t):
+    """V(t) of one wind row, m/s (turbulence excluded)."""
+    v = w[L.W_BASE]
+    for g in range(int(w[L.W_NGUST])):
+        c = L.W_GUST + 3 * g
+        v += gust_speed(t, w[c], w[c + 1], w[c + 2])
+    if w[L.W_RAMP_AMP] != 0.0:
+        v += ramp_speed(t, w[L.W_RAMP_START], w[L.W_RAMP_PEAK], w[L.W_RAMP_HOLD], w[L.W_RAMP_AMP])
+    if w[L.W_RAND_AMP] != 0.0:
+        v += random_speed(t, w[L.W_RAND_AMP], w[L.W_RAND_OMEGA], w[L.W_RAND_PHASE])
+    if w[L.W_EOG_AMP] != 0.0:
+        v += eog_speed(t, w[L.W_EOG_START], w[L.W_EOG_PERIOD], w[L.W_EOG_AMP])
+    return v
+
+
+@njit(cache=True)
+def wind_velocity_one(w, t, tu, tv, tw):
+    """(V_wx, V_wy, V_wz, V) at time t given the turbulence (tu, tv, tw) there."""
+    v = wind_speed_one(w, t)
+    psi = w[L.W_HEADING] + w[L.W_TURN] * t
+    c = math.cos(psi)
+    s = math.sin(psi)
+    along = v + tu
+    return along * c - tv * s, along * s + tv * c, tw, v
+
+
+@njit(cache=True)
+def fill_wind_samples(w, t0, h, nsub, dt, turb0, turb1, buf):
+    """Wind velocity at t0 + i h/2, i = 0 … 2 nsub, into ``buf`` (2 nsub + 1, ≥3).
+
+    The turbulence goes linearly from ``turb0`` at t0 to ``turb1`` at t0 + dt.
+    """
+    for i in range(2 * nsub + 1):
+        s = 0.5 * h * i
+        f = s / dt
+        tu = turb0[0] + f * (turb1[0] - turb0[0])
+        tv = turb0[1] + f * (turb1[1] - turb0[1])
+        tw = turb0[2] + f * (turb1[2] - turb0[2])
+        buf[i, 0], buf[i, 1], buf[i, 2], _ = wind_velocity_one(w, t0 + s, tu, tv, tw)
+
+
+@njit(cache=True)
+def turbulence_step_one(w, turb, noise, out):
+    """One exact OU step per axis: out = a turb + σ √(1 − a²) noise."""
+    for j in range(3):
+        out[j] = w[L.W_TURB_DECAY + j] * turb[j] + w[L.W_TURB_GAIN + j] * noise[j]
+
+
+@njit(cache=True)
+def _speed_series(w, t, out):
+    for i in range(t.shape[0]):
+        out[i] = wind_speed_one(w, t[i])
+
+
+@njit(cache=True)
+def _turbulence_chains(w, x, noise, out):
+    tmp = np.empty(3)
+    for c in range(x.shape[0]):
+        for k in range(noise.shape[1]):
+            turbulence_step_one(w, x[c], noise[c, k], tmp)
+            x[c, :] = tmp
+            out[c, k, :] = tmp
+
+
+# ------------------------------------------------------------------------- components
+def _check(ok: bool, owner: str, name: str, message: str) -> None:
+    if not ok:
+        raise ValueError(f"{owner}.{name}: {message}")
+
+
+def _finite(value: float) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+@dataclass(frozen=True)
+class Gust:
+    """A (1 − cos) gust (paper eq. 2): ``amplitude`` m/s at its peak, ``period`` s long."""
+
+    start: float  # t1, s
+    period: float  # T_g, s
+    amplitude: float  # V_gmax, m/s
+
+    def __post_init__(self) -> None:
+        for name in ("start", "period", "amplitude"):
+            _check(_finite(getattr(self, name)), "Gust", name, "must be a finite number")
+        _check(self.period > 0, "Gust", "period", "must be positive")
+
+    def speed(self, t: np.ndarray) -> np.ndarray:
+        """V_g(t), m/s."""
+        return WindSpec(base=0.0, gusts=(self,)).speed(t)
+
+
+@dataclass(frozen=True)
+class Ramp:
+    """A linear ramp (paper eq. 3): 0 at ``start``, ``amplitude`` at ``peak``, held ``hold`` s."""
+
+    start: float  # t_r1, s
+    peak: float  # t_r2, s
+    hold: float  # t_r3, s
+    amplitude: float  # V_rmax, m/s
+
+    def __post_init__(self) -> None:
+        for name in ("start", "peak", "hold", "amplitude"):
+            _check(_finite(getattr(self, name)), "Ramp", name, "must be a finite number")
+        _check(self.peak > self.start, "Ramp", "peak", f"must be after start = {self.start}")
+        _check(self.hold >= 0, "Ramp", "hold", "must be non-negative")
+
+    def speed(self, t: np.ndarray) -> np.ndarray:
+        """V_r(t), m/s."""
+        return WindSpec(base=0.0, ramp=self).speed(t)
+
+
+@dataclass(frozen=True)
+class RandomWind:
+    """The random component (paper eq. 4): V_nmax R cos(ω_n t + φ_n), R and φ_n per episode."""
+
+    amplitude: float  # V_nmax, m/s
+    omega: float  # ω_n, rad/s
+
+    def __post_init__(self) -> None:
+        for name in ("amplitude", "omega"):
+            _check(_finite(getattr(self, name)), "RandomWind", name, "must be a finite number")
+        _check(self.amplitude >= 0, "RandomWind", "amplitude", "must be non-negative")
+
+    def speed(self, t: np.ndarray, r: float, phase: float) -> np.ndarray:
+        """V_n(t) for the episode draw (R = ``r``, φ_n = ``phase``), m/s."""
+        return WindSpec(base=0.0, random=self).speed(t, random_r=r, random_phase=phase)
+
+
+@dataclass(frozen=True)
+class ExtremeOperatingGust:
+    """IEC 61400-1 extreme operating gust of magnitude ``amplitude`` (V_gust), from ``start``."""
+
+    start: float  # s
+    amplitude: float  # V_gust, m/s
+    period: float = 10.5  # T, s (IEC 61400-1)
+
+    def __post_init__(self) -> None:
+        for name in ("start", "amplitude", "period"):
+            _check(
+                _finite(getattr(self, name)),
+                "ExtremeOperatingGust",
+                name,
+                "must be a finite number",
+            )
+        _check(self.period > 0, "ExtremeOperatingGust", "period", "must be positive")
+
+    def speed(self, t: np.ndarray) -> np.ndarray:
+        """V_eog(t), m/s."""
+        return WindSpec(base=0.0, eog=self).speed(t)
+
+
+TURBULENCE_MODELS = ("dryden", "kaimal", "none")
+INTENSITIES = ("light", "moderate", "severe")
+_DRYDEN_W20_KT = {"light": 15.0, "moderate": 30.0, "severe": 45.0}  # MIL-F-8785C
+_KAIMAL_IREF = {"light": 0.12, "moderate": 0.14, "severe": 0.16}  # IEC classes C, B, A
+
+
+@dataclass(frozen=True)
+class Turbulence:
+    """Turbulence of a named model and intensity at ``height`` metres.
+
+    - ``dryden``: MIL-F-8785C low-altitude model. L_u = L_v = h/(0.177 + 0.000823 h)^1.2,
+      L_w = h (h in feet), σ_w = 0.1 W20, σ_u = σ_v = σ_w/(0.177 + 0.000823 h)^0.4, with
+      W20 = 15 / 30 / 45 kt for light / moderate / severe. At 10 m: L_u ≈ 67 m, L_w = 10 m,
+      σ_u ≈ 1.46 / 2.92 / 4.37 m/s, σ_w ≈ 0.77 / 1.54 / 2.31 m/s. The u spectrum of Dryden
+      is exactly first order (an OU process); v and w use the same first-order form with
+      their own σ and L.
+    - ``kaimal``: IEC 61400-1 normal turbulence, σ_1 = I_ref (0.75 U + 5.6), σ_2 = 0.8 σ_1,
+      σ_3 = 0.5 σ_1, with I_ref = 0.12 / 0.14 / 0.16 (classes C / B / A) and integral
+      lengths 8.1, 2.7, 0.66 × Λ_1, Λ_1 = 0.7 min(h, 60 m). The OU process matches σ and the
+      integral time scale, not the −5/3 slope of the Kaimal spectrum.
+    """
+
+    model: str = "dryden"
+    intensity: str = "moderate"
+    height: float = 10.0  # m above ground, sets L and σ
+
+    def __post_init__(self) -> None:
+        _check(
+            self.model in TURBULENCE_MODELS,
+            "Turbulence",
+            "model",
+            f"must be one of {', '.join(TURBULENCE_MODELS)}, got {self.model!r}",
+        )
+        _check(
+            self.intensity in INTENSITIES,
+            "Turbulence",
+            "intensity",
+            f"must be one of {', '.join(INTENSITIES)}, got {self.intensity!r}",
+        )
+        _check(
+            _finite(self.height) and self.height > 0,
+            "Turbulence",
+            "height",
+            "must be a positive number",
+        )
+
+    def sigma(self, mean_wind: float) -> np.ndarray:
+        """Standard deviations (σ_u, σ_v, σ_w), m/s."""
+        if self.model == "dryden":
+            h_ft = self.height / FOOT
+            sigma_w = 0.1 * _DRYDEN_W20_KT[self.intensity] * KNOT
+            sigma_u = sigma_w / (0.177 + 0.000823 * h_ft) ** 0.4
+            return np.array([sigma_u, sigma_u, sigma_w])
+        if self.model == "kaimal":
+            s1 = _KAIMAL_IREF[self.intensity] * (0.75 * mean_wind + 5.6)
+            return np.array([s1, 0.8 * s1, 0.5 * s1])
+        return np.zeros(3)
+
+    def length_scales(self) -> np.ndarray:
+        """Integral length scales (L_u, L_v, L_w), m."""
+        if self.model == "dryden":
+            h_ft = self.height / FOOT
+            lu = h_ft / (0.177 + 0.000823 * h_ft) ** 1.2 * FOOT
+            return np.array([lu, lu, self.height])
+        lam = 0.7 * min(self.height, 60.0)
+        return np.array([8.1 * lam, 2.7 * lam, 0.66 * lam])
+
+
+@dataclass(frozen=True)
+class WindSpec:
+    """A whole wind field: base wind along a (possibly turning) heading plus components."""
+
+    base: float = 0.0  # V_b, m/s (paper eq. 1; the paper's scenarios use 5 m/s)
+    heading_deg: float = 0.0  # ψ_0, direction the wind blows toward, degrees from +x
+    heading_rate_deg_s: float = 0.0  # ψ̇, degrees per second (turning wind)
+    gusts: tuple[Gust, ...] = field(default_factory=tuple)
+    ramp: Ramp | None = None
+    random: RandomWind | None = None
+    turbulence: Turbulence | None = None
+    eog: ExtremeOperatingGust | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("base", "heading_deg", "heading_rate_deg_s"):
+            _check(_finite(getattr(self, name)), "WindSpec", name, "must be a finite number")
+        object.__setattr__(self, "gusts", tuple(self.gusts))
+        _check(
+            len(self.gusts) <= L.MAX_GUSTS,
+            "WindSpec",
+            "gusts",
+            f"at most {L.MAX_GUSTS} gusts are supported, got {len(self.gusts)}",
+        )
+
+    @property
+    def mean_speed(self) -> float:
+        """U = max(V_b, 1 m/s), the speed that advects the turbulence."""
+        return max(self.base, 1.0)
+
+    @property
+    def turbulent(self) -> bool:
+        return self.turbulence is not None and self.turbulence.model != "none"
+
+    def turbulence_sigma(self) -> np.ndarray:
+        """(σ_u, σ_v, σ_w), m/s; zeros without turbulence."""
+        if not self.turbulent:
+            return np.zeros(3)
+        return self.turbulence.sigma(self.mean_speed)
+
+    def turbulence_time_constants(self) -> np.ndarray:
+        """T = L/U per axis, s; infinite without turbulence."""
+        if not self.turbulent:
+            return np.full(3, np.inf)
+        return self.turbulence.length_scales() / self.mean_speed
+
+    def encode(self, dt: float) -> np.ndarray:
+        """The kernel's wind row for control step ``dt``; the random draw is left at R = 0."""
+        w = np.zeros(L.W_SIZE)
+        w[L.W_BASE] = self.base
+        w[L.W_HEADING] = math.radians(self.heading_deg)
+        w[L.W_TURN] = math.radians(self.heading_rate_deg_s)
+        if self.random is not None:
+            w[L.W_RAND_MAX] = self.random.amplitude
+            w[L.W_RAND_OMEGA] = self.random.omega
+        if self.ramp is not None:
+            r = self.ramp
+            w[L.W_RAMP_START : L.W_RAMP_AMP + 1] = (r.start, r.peak, r.hold, r.amplitude)
+        if self.eog is not None:
+            w[L.W_EOG_START : L.W_EOG_AMP + 1] = (
+                self.eog.start,
+                self.eog.period,
+                self.eog.amplitude,
+            )
+        sigma = self.turbulence_sigma()
+        decay = np.exp(-dt / self.turbulence_time_constants())
+        w[L.W_TURB_SIGMA : L.W_TURB_SIGMA + 3] = sigma
+        w[L.W_TURB_DECAY : L.W_TURB_DECAY + 3] = decay
+        w[L.W_TURB_GAIN : L.W_TURB_GAIN + 3] = sigma * np.sqrt(1.0 - decay**2)
+        w[L.W_NGUST] = len(self.gusts)
+        for g, gust in enumerate(self.gusts):
+            c = L.W_GUST + 3 * g
+            w[c : c + 3] = (gust.start, gust.period, gust.amplitude)
+        return w
+
+    def speed(self, t: np.ndarray, random_r: float = 0.0, random_phase: float = 0.0) -> np.ndarray:
+        """V(t) along the heading for an episode's random draw, m/s (no turbulence)."""
+        row = self.encode(0.01)
+        row[L.W_RAND_AMP] = row[L.W_RAND_MAX] * random_r
+        row[L.W_RAND_PHASE] = random_phase
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        out = np.empty(t.shape[0])
+        _speed_series(row, np.ascontiguousarray(t), out)
+        return out
+
+
+def simulate_turbulence(
+    spec: WindSpec,
+    dt: float,
+    steps: int,
+    rng: np.random.Generator,
+    chains: int = 1,
+    stationary_start: bool = True,
+) -> np.ndarray:
+    """Sample the turbulence (u, v, w) at control steps, shape (chains, steps, 3), m/s.
+
+    Uses the same exact OU update as the environment. With ``stationary_start`` the
+    chains start from N(0, σ²) as the environment does; otherwise from zero.
+    """
+    row = spec.encode(dt)
+    sigma = row[L.W_TURB_SIGMA : L.W_TURB_SIGMA + 3]
+    x = sigma * rng.standard_normal((chains, 3)) if stationary_start else np.zeros((chains, 3))
+    noise = rng.standard_normal((chains, steps, 3))
+    out = np.empty((chains, steps, 3))
+    _turbulence_chains(row, np.ascontiguousarray(x), noise, out)
+    return out
