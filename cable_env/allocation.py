@@ -26,7 +26,7 @@ from cable_env.params import PlantParams, plant_row
 
 __all__ = ["Allocation", "distribute_tensions", "static_tensions"]
 
-WORK_SIZE = 40  # scratch floats per robot
+WORK_SIZE = L.ALLOC_WORK  # scratch floats per robot
 _EPS = 1e-12
 _TOL = 1e-9  # N, slack on the bounds when testing candidate solutions
 

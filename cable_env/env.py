@@ -18,6 +18,9 @@ from cable_env.simulation import ScenarioPool, Simulation, info_from_row
 __all__ = ["CableRobotEnv", "action_space", "observation_space"]
 
 TRAIL_LENGTH = 500  # control steps of payload path drawn by render()
+_OBS_SHAPE = (1, L.OBS_SIZE)
+_OUT_SHAPE = (1, L.O_SIZE)
+_FLAGS = slice(L.O_REWARD, L.O_TRUNCATED + 1)  # reward, terminated, truncated
 
 
 def observation_space() -> spaces.Box:
@@ -230,27 +233,23 @@ class CableRobotEnv(gym.Env):
         return arr[None, :]
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        # This method runs at every step of every single-env rollout: keep it lean.
         if self._sim.encoded[0] is None:
             raise RuntimeError("call reset() before step()")
         a = np.asarray(action, dtype=np.float64)
         if a.shape != self._action_shape:
             raise ValueError(f"action must have shape {self._action_shape}, got {a.shape}")
-        obs = np.empty((1, L.OBS_SIZE), dtype=np.float32)
-        out = np.empty((1, L.O_SIZE))
-        self._sim.step(a.reshape(1, -1), obs, out)
+        obs = np.empty(_OBS_SHAPE, dtype=np.float32)
+        out = np.empty(_OUT_SHAPE)
+        self._sim.step(a[None], obs, out)
         self._out = out
         o = out[0]
+        reward, terminated, truncated = o[_FLAGS].tolist()
         if self.render_mode is not None:
             self._trail.append(o[L.O_Q : L.O_Q + 3].copy())
             if self.render_mode == "human":
                 self.render()
-        return (
-            obs[0],
-            float(o[L.O_REWARD]),
-            bool(o[L.O_TERMINATED]),
-            bool(o[L.O_TRUNCATED]),
-            info_from_row(o),
-        )
+        return obs[0], reward, terminated > 0.5, truncated > 0.5, info_from_row(o)
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:

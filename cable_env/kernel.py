@@ -7,11 +7,13 @@ the info row, the reward and the termination flags. The per-robot work is the co
 of the primitives in :mod:`dynamics`, :mod:`wind`, :mod:`trajectories` and
 :mod:`allocation`; nothing here restates their formulas.
 
-Array arguments (leading axis = robot; columns in :mod:`cable_env.layout`):
-``state`` (N, S), ``ints`` (N, I), ``plant`` (N, P), ``nominal`` (P,), ``wind`` (N, W),
-``episode`` (N, E), ``noise`` (N, chunk, 13), ``action`` (N, 3 or 4), ``task`` (K,),
-``obs`` (N, 22) float32, ``out`` (N, O), ``work`` (N, WORK_SIZE + 3),
-``wind_buf`` (N, 2 substeps + 1, 3).
+Robots go through in blocks of ``layout.LANES``: a scalar pass prepares each robot's lane
+(command, wind samples), the lane integrator advances the whole block, and a scalar pass
+writes the outputs. Arguments (leading axis = robot; columns in :mod:`cable_env.layout`):
+``rows`` (N, R) floats (state, plant, wind, episode, scratch, counters and the shared
+task/nominal row), ``noise`` (N, chunk, 13), ``action`` (N, 3 or 4), ``obs`` (N, 22)
+float32, ``out`` (N, O), ``blocks`` (number of blocks, lane block size) scratch. Few
+arguments keep the call from Python cheap, which matters for the single env.
 """
 
 from __future__ import annotations
@@ -21,12 +23,16 @@ import math
 from numba import njit, prange
 
 from cable_env import layout as L
-from cable_env.allocation import WORK_SIZE, allocate_one
-from cable_env.dynamics import rk4_one, wind_force_one
+from cable_env.allocation import allocate_one
+from cable_env.dynamics import (
+    integrate_lanes,
+    load_lane,
+    split_block,
+    store_lane,
+    wind_force_one,
+)
 from cable_env.trajectories import reference_one
 from cable_env.wind import fill_wind_samples, turbulence_step_one, wind_velocity_one
-
-KERNEL_WORK = WORK_SIZE + 3  # allocator scratch + the next turbulence node
 
 
 @njit(cache=True, inline="always")
@@ -37,7 +43,7 @@ def _bounded(x, lim):
     return min(max(x, -lim), lim)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def observe_one(s, e, nz, ref, ob, o):
     """Write the measured observation of state row ``s`` and the reference ``ref``."""
     for j in range(3):
@@ -54,24 +60,29 @@ def observe_one(s, e, nz, ref, ob, o):
         o[L.O_QD + j] = s[L.S_QD + j]
         o[L.O_QREF + j] = ref[j]
         o[L.O_QDREF + j] = ref[3 + j]
-        o[L.O_QDDREF + j] = ref[6 + j]
     for k in range(4):
         tm = s[L.S_T + k] + e[L.E_TEN_STD] * nz[L.N_TEN + k]
         ob[L.OBS_TENSION + k] = _bounded(tm * L.TENSION_SCALE, L.OBS_LIM_TENSION)
         o[L.O_T + k] = s[L.S_T + k]
 
 
-@njit(cache=True)
-def _wind_outputs(s, p, w, t, turb, o):
-    wx, wy, wz, v = wind_velocity_one(w, t, turb[0], turb[1], turb[2])
-    fx, fy, fz = wind_force_one(s[L.S_QD], s[L.S_QD + 1], s[L.S_QD + 2], wx, wy, wz, p[L.P_DRAG])
-    o[L.O_WINDV], o[L.O_WINDV + 1], o[L.O_WINDV + 2] = wx, wy, wz
+@njit(cache=True, inline="always")
+def _wind_force_output(s, p, o):
+    """Wind force on the payload from the wind velocity already in ``o``."""
+    fx, fy, fz = wind_force_one(
+        s[L.S_QD],
+        s[L.S_QD + 1],
+        s[L.S_QD + 2],
+        o[L.O_WINDV],
+        o[L.O_WINDV + 1],
+        o[L.O_WINDV + 2],
+        p[L.P_DRAG],
+    )
     o[L.O_WINDF], o[L.O_WINDF + 1], o[L.O_WINDF + 2] = fx, fy, fz
-    o[L.O_WINDSPEED] = v
     return fx, fy, fz
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _failure(s, p, err, max_error):
     """FAIL_* code of state row ``s``."""
     for j in range(6):
@@ -94,36 +105,34 @@ def _failure(s, p, err, max_error):
     return L.FAIL_NONE
 
 
-@njit(cache=True)
-def step_one(
-    i, state, ints, plant, nominal, wind, episode, noise, action, task, obs, out, work, wind_buf
-):
-    """Advance robot ``i``; returns 1 if its noise buffer must be refilled, else 0."""
-    if ints[i, L.I_ACTIVE] == 0:
-        return 0
-    s, p, w, e = state[i], plant[i], wind[i], episode[i]
-    o, ob = out[i], obs[i]
-    dt = task[L.K_DT]
-    nsub = int(task[L.K_SUBSTEPS])
-    h = dt / nsub
-    k = ints[i, L.I_STEP]
-    t0 = k * dt
-    row = ints[i, L.I_ROW]
+@njit(cache=True, inline="always")
+def _prepare(i, lane, rows, noise, action, out, a, x0):
+    """Command, turbulence and wind samples of robot ``i``, loaded into ``lane`` of ``a``."""
+    r = rows[i]
+    shared = r[L.R_SHARED :]
+    count = r[L.R_COUNT : L.R_SHARED]
+    s = r[L.R_STATE : L.R_PLANT]
+    p = r[L.R_PLANT : L.R_WIND]
+    w = r[L.R_WIND : L.R_EPISODE]
+    work = r[L.R_WORK :]
+    o = out[i]
+    dt = shared[L.K_DT]
+    nsub = int(shared[L.K_SUBSTEPS])
+    row = int(count[L.I_ROW])
     if row >= noise.shape[1]:
         row = 0  # never reached when Simulation refills; keeps memory access in bounds
     nz = noise[i, row]
     tmin, tmax = p[L.P_TMIN], p[L.P_TMAX]
     cmd = o[L.O_TCMD : L.O_TCMD + 4]
-
-    # 1. Tension command: clipped action mapped onto the winch range, or an allocated wrench.
-    feasible = True
-    wrench_err = 0.0
-    if int(task[L.K_MODE]) == L.MODE_TENSION:
+    if int(shared[L.K_MODE]) == L.MODE_TENSION:
         for c in range(4):
-            a = min(max(action[i, c], -1.0), 1.0)
-            cmd[c] = tmin + 0.5 * (a + 1.0) * (tmax - tmin)
+            act = min(max(action[i, c], -1.0), 1.0)
+            cmd[c] = tmin + 0.5 * (act + 1.0) * (tmax - tmin)
+        o[L.O_FEASIBLE] = 1.0
+        o[L.O_WRENCH_ERR] = 0.0
     else:
-        scale = task[L.K_WRENCH_SCALE]
+        nominal = shared[L.SHARED_NOMINAL :]
+        scale = shared[L.K_WRENCH_SCALE]
         fx = scale * min(max(action[i, 0], -1.0), 1.0)
         fy = scale * min(max(action[i, 1], -1.0), 1.0)
         fz = nominal[L.P_MASS] * nominal[L.P_GRAVITY] + scale * min(max(action[i, 2], -1.0), 1.0)
@@ -138,55 +147,98 @@ def step_one(
             nominal[L.P_TMIN],
             nominal[L.P_TMAX],
             cmd,
-            work[i],
+            work,
         )
         for c in range(4):
-            cmd[c] = min(max(cmd[c], tmin), tmax)
-
-    # 2. Turbulence at the next control step, then the wind over this one.
+            cmd[c] = min(max(cmd[c], tmin), tmax)  # the winches' own limits
+        o[L.O_FEASIBLE] = 1.0 if feasible else 0.0
+        o[L.O_WRENCH_ERR] = wrench_err
     turb0 = s[L.S_TURB : L.S_TURB + 3]
-    turb1 = work[i, WORK_SIZE : WORK_SIZE + 3]
+    turb1 = work[L.WORK_TURB : L.WORK_TURB + 3]
     turbulence_step_one(w, turb0, nz[L.N_TURB : L.N_TURB + 3], turb1)
-    wb = wind_buf[i]
-    fill_wind_samples(w, t0, h, nsub, dt, turb0, turb1, wb)
+    t0 = count[L.I_STEP] * dt
+    nw = 3 * (2 * nsub + 1)
+    lanes = L.LANES
+    start = L.A_WIND * lanes + lane
+    samples = a[start : start + nw * lanes : lanes]
+    o[L.O_WINDSPEED] = fill_wind_samples(w, t0, dt / nsub, nsub, dt, turb0, turb1, samples)
+    for j in range(3):  # the wind at the end of the step, reported in info
+        o[L.O_WINDV + j] = samples[nw - 3 + j]
+    load_lane(a, x0, lane, s, cmd, p)
+    return row
 
-    # 3. Mechanics.
-    rk4_one(s, cmd, p, wb, h, nsub)
+
+@njit(cache=True, inline="always")
+def _finish(i, row, rows, noise, obs, out):
+    """Everything after the integration: outputs, reward and termination of robot ``i``."""
+    r = rows[i]
+    shared = r[L.R_SHARED :]
+    count = r[L.R_COUNT : L.R_SHARED]
+    s = r[L.R_STATE : L.R_PLANT]
+    p = r[L.R_PLANT : L.R_WIND]
+    e = r[L.R_EPISODE : L.R_WORK]
+    turb1 = r[L.R_WORK + L.WORK_TURB : L.R_WORK + L.WORK_TURB + 3]
+    o, ob = out[i], obs[i]
     for j in range(3):
         s[L.S_TURB + j] = turb1[j]
-    k += 1
-    t1 = k * dt
-    ints[i, L.I_STEP] = k
-
-    # 4. Outputs at the end of the step.
-    _wind_outputs(s, p, w, t1, turb1, o)
+    k = count[L.I_STEP] + 1.0
+    count[L.I_STEP] = k
+    t1 = k * shared[L.K_DT]
+    _wind_force_output(s, p, o)
     ref = reference_one(int(e[L.E_TRAJ_KIND]), e[L.E_TRAJ :], t1)
     ex = ref[0] - s[L.S_Q]
     ey = ref[1] - s[L.S_Q + 1]
     ez = ref[2] - s[L.S_Q + 2]
     err = math.sqrt(ex * ex + ey * ey + ez * ez)
-    observe_one(s, e, nz, ref, ob, o)
-    ints[i, L.I_ROW] = row + 1
-    failure = _failure(s, p, err, task[L.K_MAX_ERROR])
+    observe_one(s, e, noise[i, row], ref, ob, o)
+    count[L.I_ROW] = row + 1
+    failure = _failure(s, p, err, shared[L.K_MAX_ERROR])
+    tmin, tmax = p[L.P_TMIN], p[L.P_TMAX]
     tv = 0.0
     for c in range(4):
-        tv += abs(cmd[c] - s[L.S_PREV_CMD + c])
-        s[L.S_PREV_CMD + c] = cmd[c]
+        tv += abs(o[L.O_TCMD + c] - s[L.S_PREV_CMD + c])
+        s[L.S_PREV_CMD + c] = o[L.O_TCMD + c]
     terminated = failure != L.FAIL_NONE
     if failure == L.FAIL_NONFINITE:
-        err = task[L.K_MAX_ERROR]
-    reward = -err / task[L.K_ERROR_SCALE] - task[L.K_TV_WEIGHT] * tv / (tmax - tmin)
+        err = shared[L.K_MAX_ERROR]
+    reward = -err / shared[L.K_ERROR_SCALE] - shared[L.K_TV_WEIGHT] * tv / (tmax - tmin)
     if terminated:
-        reward -= task[L.K_FAILURE_PENALTY]
-    o[L.O_FEASIBLE] = 1.0 if feasible else 0.0
+        reward -= shared[L.K_FAILURE_PENALTY]
     o[L.O_ERROR] = err
-    o[L.O_WRENCH_ERR] = wrench_err
     o[L.O_TIME] = t1
     o[L.O_REWARD] = reward
     o[L.O_TERMINATED] = 1.0 if terminated else 0.0
     o[L.O_TRUNCATED] = 1.0 if (not terminated and k >= e[L.E_STEPS]) else 0.0
     o[L.O_FAILURE] = failure
     return 1 if row + 1 >= noise.shape[1] else 0
+
+
+@njit(cache=True)
+def step_block(block, rows, noise, action, obs, out, blocks):
+    """Advance robots ``block * LANES`` … of the batch; returns how many need new noise."""
+    n = rows.shape[0]
+    first = block * L.LANES
+    lanes = min(L.LANES, n - first)
+    nsub = int(rows[first, L.R_SHARED + L.K_SUBSTEPS])
+    h = rows[first, L.R_SHARED + L.K_DT] / nsub
+    a, x0, x1 = split_block(blocks[block], nsub)
+    active = L.R_COUNT + L.I_ACTIVE
+    for lane in range(lanes):
+        i = first + lane
+        if rows[i, active] == 0.0:  # just reset: integrate a harmless copy, keep nothing
+            st = rows[i, L.R_STATE : L.R_PLANT]
+            load_lane(a, x0, lane, st, st[L.S_T : L.S_T + 4], rows[i, L.R_PLANT : L.R_WIND])
+        else:
+            rows[i, L.R_COUNT + L.I_ROW] = _prepare(i, lane, rows, noise, action, out, a, x0)
+    integrate_lanes(a, x0, x1, h, nsub, lanes)
+    need = 0
+    for lane in range(lanes):
+        i = first + lane
+        if rows[i, active] == 0.0:
+            continue
+        store_lane(x0, lane, rows[i, L.R_STATE : L.R_PLANT])
+        need += _finish(i, int(rows[i, L.R_COUNT + L.I_ROW]), rows, noise, obs, out)
+    return need
 
 
 @njit(cache=True)
@@ -199,74 +251,47 @@ def _all_finite(action):
 
 
 @njit(cache=True)
-def step_serial(
-    state, ints, plant, nominal, wind, episode, noise, action, task, obs, out, work, wind_buf
-):
+def step_serial(rows, noise, action, obs, out, blocks):
     """Step all robots in one thread; returns −1 on a non-finite action (nothing changed),
     else the number of robots whose noise buffer needs a refill."""
     if not _all_finite(action):
         return -1
     need = 0
-    for i in range(state.shape[0]):
-        need += step_one(
-            i,
-            state,
-            ints,
-            plant,
-            nominal,
-            wind,
-            episode,
-            noise,
-            action,
-            task,
-            obs,
-            out,
-            work,
-            wind_buf,
-        )
+    for block in range(blocks.shape[0]):
+        need += step_block(block, rows, noise, action, obs, out, blocks)
     return need
 
 
 @njit(cache=True, parallel=True)
-def step_parallel(
-    state, ints, plant, nominal, wind, episode, noise, action, task, obs, out, work, wind_buf
-):
-    """:func:`step_serial` over all cores; identical results robot by robot."""
+def step_parallel(rows, noise, action, obs, out, blocks):
+    """:func:`step_serial` with the blocks spread over all cores; identical results."""
     if not _all_finite(action):
         return -1
     need = 0
-    for i in prange(state.shape[0]):
-        need += step_one(
-            i,
-            state,
-            ints,
-            plant,
-            nominal,
-            wind,
-            episode,
-            noise,
-            action,
-            task,
-            obs,
-            out,
-            work,
-            wind_buf,
-        )
+    for block in prange(blocks.shape[0]):
+        need += step_block(block, rows, noise, action, obs, out, blocks)
     return need
 
 
 @njit(cache=True)
-def reset_one(i, state, ints, plant, wind, episode, noise, obs, out, work):
+def reset_one(i, rows, noise, obs, out):
     """Finish resetting robot ``i`` whose rows, q0, q̇0 and turbulence are already set.
 
     The winches start at the tensions that balance gravity, the reference acceleration and
     the wind at t = 0 for the true plant, so the episode starts without a tension jump.
     """
-    s, p, w, e = state[i], plant[i], wind[i], episode[i]
+    r = rows[i]
+    s = r[L.R_STATE : L.R_PLANT]
+    p = r[L.R_PLANT : L.R_WIND]
+    w = r[L.R_WIND : L.R_EPISODE]
+    e = r[L.R_EPISODE : L.R_WORK]
     o, ob = out[i], obs[i]
     ref = reference_one(int(e[L.E_TRAJ_KIND]), e[L.E_TRAJ :], 0.0)
     turb = s[L.S_TURB : L.S_TURB + 3]
-    fx, fy, fz = _wind_outputs(s, p, w, 0.0, turb, o)
+    o[L.O_WINDV], o[L.O_WINDV + 1], o[L.O_WINDV + 2], o[L.O_WINDSPEED] = wind_velocity_one(
+        w, 0.0, turb[0], turb[1], turb[2]
+    )
+    fx, fy, fz = _wind_force_output(s, p, o)
     m = p[L.P_MASS]
     tension = s[L.S_T : L.S_T + 4]
     feasible, werr = allocate_one(
@@ -280,13 +305,13 @@ def reset_one(i, state, ints, plant, wind, episode, noise, obs, out, work):
         p[L.P_TMIN],
         p[L.P_TMAX],
         tension,
-        work[i],
+        r[L.R_WORK :],
     )
     for c in range(4):
         s[L.S_PREV_CMD + c] = tension[c]
         o[L.O_TCMD + c] = tension[c]
-    ints[i, L.I_STEP] = 0
-    ints[i, L.I_ROW] = 1  # row 0 is this observation's noise; steps use rows 1, 2, …
+    r[L.R_COUNT + L.I_STEP] = 0.0
+    r[L.R_COUNT + L.I_ROW] = 1.0  # row 0 is this observation's noise; steps use rows 1, 2, …
     observe_one(s, e, noise[i, 0], ref, ob, o)
     ex = ref[0] - s[L.S_Q]
     ey = ref[1] - s[L.S_Q + 1]
@@ -302,6 +327,6 @@ def reset_one(i, state, ints, plant, wind, episode, noise, obs, out, work):
 
 
 @njit(cache=True)
-def reset_robots(idx, state, ints, plant, wind, episode, noise, obs, out, work):
+def reset_robots(idx, rows, noise, obs, out):
     for j in range(idx.shape[0]):
-        reset_one(idx[j], state, ints, plant, wind, episode, noise, obs, out, work)
+        reset_one(idx[j], rows, noise, obs, out)

@@ -37,7 +37,11 @@ W_TURB_SIGMA = 14  # 3 columns (u, v, w), m/s
 W_TURB_DECAY = 17  # 3 columns, a = exp(−dt / T)
 W_TURB_GAIN = 20  # 3 columns, sigma · sqrt(1 − a²)
 W_NGUST = 23  # number of gusts used
-W_GUST = 24  # MAX_GUSTS × (start s, period s, amplitude m/s)
+W_COS_HEADING = 24  # cos psi_0
+W_SIN_HEADING = 25  # sin psi_0
+W_RAND_DC = 26  # cos(omega_n h / 2): one half-substep rotation of the random component
+W_RAND_DS = 27  # sin(omega_n h / 2)
+W_GUST = 28  # MAX_GUSTS × (start s, period s, amplitude m/s)
 MAX_GUSTS = 8
 W_SIZE = W_GUST + 3 * MAX_GUSTS
 
@@ -60,13 +64,35 @@ S_PREV_CMD = 13  # 4, tension command of the previous step, N
 S_QMEAS = 17  # 3, last measured position (used by the wrench-mode allocator), m
 S_SIZE = 20
 
-# Integer row.
+# Lane block: robots are integrated LANES at a time in structure-of-arrays form, so the
+# compiler vectorises the RK4 across robots. Row r of a block holds one quantity for
+# every lane: element r * LANES + lane of a flat scratch array.
+LANES = 32
+# State block (integrated; two of them alternate as RK4 input and output).
+A_Q = 0  # 3 rows
+A_QD = 3  # 3 rows
+A_T = 6  # 4 rows: applied tension at the start of the RK4 substep
+A_STATE = 10  # rows of a state block
+# Input block (constant over the control step).
+A_CMD = 0  # 4 rows: held tension command
+A_PULLEYS = 4  # 12 rows
+A_DRAG = 16
+A_INV_MASS = 17
+A_GRAVITY = 18
+A_DAMPING = 19
+A_FEXT = 20  # 3 rows
+A_LAG_HALF = 23
+A_LAG_FULL = 24
+A_WIND = 25  # 3 (2 substeps + 1) rows: wind samples, sample-major
+
+
+# Counters (columns of the R_COUNT segment).
 I_STEP = 0  # control steps taken in this episode
 I_ROW = 1  # next row of the noise buffer
 I_ACTIVE = 2  # 0: skip this robot in the next step (it was just reset)
 I_SIZE = 3
 
-# Task row: settings shared by the batch.
+# Shared row: the task settings (K_*) followed by the nominal plant row (P_*).
 K_DT = 0
 K_SUBSTEPS = 1
 K_MODE = 2  # 0 tension, 1 wrench
@@ -76,6 +102,21 @@ K_FAILURE_PENALTY = 5
 K_MAX_ERROR = 6
 K_WRENCH_SCALE = 7
 K_SIZE = 8
+SHARED_NOMINAL = K_SIZE
+SHARED_SIZE = K_SIZE + P_SIZE
+
+# A robot's float data is one row of the simulation's ``rows`` array: these segments.
+R_STATE = 0
+R_PLANT = R_STATE + S_SIZE
+R_WIND = R_PLANT + P_SIZE
+R_EPISODE = R_WIND + W_SIZE
+R_WORK = R_EPISODE + E_SIZE  # scratch of the wrench allocator and the next turbulence node
+ALLOC_WORK = 40  # scratch floats of one allocation (cable_env.allocation)
+WORK_TURB = ALLOC_WORK  # 3 floats: turbulence at the next control step
+WORK_SIZE = ALLOC_WORK + 3
+R_COUNT = R_WORK + WORK_SIZE  # I_SIZE counters (I_* below), stored as floats
+R_SHARED = R_COUNT + 3  # the shared row (K_* then the nominal plant), the same for all robots
+R_SIZE = R_SHARED + SHARED_SIZE
 
 MODE_TENSION = 0
 MODE_WRENCH = 1
@@ -92,21 +133,20 @@ O_Q = 0
 O_QD = 3
 O_QREF = 6
 O_QDREF = 9
-O_QDDREF = 12
-O_T = 15
-O_TCMD = 19
-O_WINDV = 23
-O_WINDF = 26
-O_WINDSPEED = 29
-O_FEASIBLE = 30
-O_ERROR = 31
-O_WRENCH_ERR = 32
-O_TIME = 33
-O_REWARD = 34
-O_TERMINATED = 35
-O_TRUNCATED = 36
-O_FAILURE = 37  # FAIL_* code
-O_SIZE = 38
+O_T = 12
+O_TCMD = 16
+O_WINDV = 20
+O_WINDF = 23
+O_WINDSPEED = 26
+O_FEASIBLE = 27
+O_ERROR = 28
+O_WRENCH_ERR = 29
+O_TIME = 30
+O_REWARD = 31
+O_TERMINATED = 32
+O_TRUNCATED = 33
+O_FAILURE = 34  # FAIL_* code
+O_SIZE = 35
 
 FAIL_NONE = 0
 FAIL_FRAME = 1  # left the frame (x, y outside the pulley rectangle, or z above the pulleys)

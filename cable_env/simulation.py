@@ -24,7 +24,8 @@ import numpy as np
 
 from cable_env import layout as L
 from cable_env.allocation import PARALLEL_MIN_BATCH
-from cable_env.kernel import KERNEL_WORK, reset_robots, step_parallel, step_serial
+from cable_env.dynamics import lane_block_size
+from cable_env.kernel import reset_robots, step_parallel, step_serial
 from cable_env.params import PlantParams, TaskParams, plant_row
 from cable_env.scenarios import Scenario as _Scenario
 from cable_env.scenarios import ScenarioLike, resolve_scenario
@@ -68,7 +69,7 @@ def encode_scenario(scenario: _Scenario) -> EncodedScenario:
     episode[L.E_TRAJ_KIND] = kind
     episode[L.E_TRAJ :] = traj
     q0, qd0 = scenario.initial_state()
-    wind = scenario.wind.encode(p.dt)
+    wind = scenario.wind.encode(p.dt, p.substeps)
     return EncodedScenario(
         scenario=scenario,
         plant=plant_row(p),
@@ -114,6 +115,13 @@ class ScenarioPool:
     def names(self) -> list[str]:
         return [e.name for e in self.entries]
 
+    @property
+    def needs_noise(self) -> bool:
+        """Whether any episode may draw turbulence or sensor noise (generators may)."""
+        return any(
+            not isinstance(e, _Scenario) or e.turbulent or e.sensor.noisy for e in self.entries
+        )
+
     def draw(self, rng: np.random.Generator) -> _Scenario:
         entry = (
             self.entries[0]
@@ -143,39 +151,63 @@ class Simulation:
         self.action_mode = action_mode
         self.action_dim = 4 if action_mode == "tension" else 3
         self.task = task if task is not None else TaskParams()
-        self.state = np.zeros((n, L.S_SIZE))
-        self.ints = np.zeros((n, L.I_SIZE), dtype=np.int64)
+        self.rows = np.zeros((n, L.R_SIZE))
+        self._make_views()
         self.ints[:, L.I_ACTIVE] = 1
-        self.plant = np.zeros((n, L.P_SIZE))
-        self.wind = np.zeros((n, L.W_SIZE))
-        self.episode = np.zeros((n, L.E_SIZE))
-        self.noise = np.zeros((n, noise_chunk, L.N_SIZE))
-        self.work = np.zeros((n, KERNEL_WORK))
+        self.noise_chunk = noise_chunk
+        self.noise = np.zeros((n, 1, L.N_SIZE))
         self.rngs: list[np.random.Generator | None] = [None] * n
         self.encoded: list[EncodedScenario | None] = [None] * n
         self._step = step_parallel if n >= PARALLEL_MIN_BATCH else step_serial
         self.set_pool(pool)
 
+    _VIEWS = ("state", "plant", "wind", "episode", "ints", "shared")
+
+    def _make_views(self) -> None:
+        """Named views of the segments of ``rows`` (the kernel sees only ``rows``)."""
+        r = self.rows
+        self.state = r[:, L.R_STATE : L.R_PLANT]
+        self.plant = r[:, L.R_PLANT : L.R_WIND]
+        self.wind = r[:, L.R_WIND : L.R_EPISODE]
+        self.episode = r[:, L.R_EPISODE : L.R_WORK]
+        self.ints = r[:, L.R_COUNT : L.R_SHARED]  # counters, stored as floats
+        self.shared = r[:, L.R_SHARED :]
+
+    def __getstate__(self) -> dict:
+        # Views would unpickle as copies detached from ``rows``: rebuild them instead.
+        return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._make_views()
+
     # ----------------------------------------------------------------------- settings
     def set_pool(self, pool: ScenarioPool) -> None:
         self.pool = pool
         self.nominal = pool.nominal
-        self.nominal_row = plant_row(pool.nominal)
-        self.task_row = np.zeros(L.K_SIZE)
-        t = self.task
-        self.task_row[L.K_DT] = pool.dt
-        self.task_row[L.K_SUBSTEPS] = pool.substeps
-        self.task_row[L.K_MODE] = L.MODE_TENSION if self.action_mode == "tension" else L.MODE_WRENCH
-        self.task_row[L.K_ERROR_SCALE] = t.error_scale
-        self.task_row[L.K_TV_WEIGHT] = t.tv_weight
-        self.task_row[L.K_FAILURE_PENALTY] = t.failure_penalty
-        self.task_row[L.K_MAX_ERROR] = t.max_error
-        self.task_row[L.K_WRENCH_SCALE] = t.wrench_scale
-        self.wind_buf = np.zeros((self.n, 2 * pool.substeps + 1, 3))
+        sh, t = np.zeros(L.SHARED_SIZE), self.task
+        sh[L.K_DT] = pool.dt
+        sh[L.K_SUBSTEPS] = pool.substeps
+        sh[L.K_MODE] = L.MODE_TENSION if self.action_mode == "tension" else L.MODE_WRENCH
+        sh[L.K_ERROR_SCALE] = t.error_scale
+        sh[L.K_TV_WEIGHT] = t.tv_weight
+        sh[L.K_FAILURE_PENALTY] = t.failure_penalty
+        sh[L.K_MAX_ERROR] = t.max_error
+        sh[L.K_WRENCH_SCALE] = t.wrench_scale
+        sh[L.SHARED_NOMINAL :] = plant_row(pool.nominal)
+        self.shared[:] = sh
+        n_blocks = -(-self.n // L.LANES)
+        self.blocks = np.zeros((n_blocks, lane_block_size(pool.substeps)))
+        # Noise blocks only for pools that draw noise; otherwise one row of zeros that the
+        # kernel reads forever (a deterministic pool then costs no memory for noise).
+        self.noisy = pool.needs_noise
+        chunk = self.noise_chunk if self.noisy else 1
+        if self.noise.shape[1] != chunk:
+            self.noise = np.zeros((self.n, chunk, L.N_SIZE))
 
     @property
     def dt(self) -> float:
-        return float(self.task_row[L.K_DT])
+        return float(self.shared[0, L.K_DT])
 
     # -------------------------------------------------------------------------- reset
     def _refill(self, i: int) -> None:
@@ -216,40 +248,15 @@ class Simulation:
             s[L.S_QD : L.S_QD + 3] = enc.qd0 if qd0 is None else qd0[j]
             self.noise[i] = 0.0
             self._refill(i)
-        reset_robots(
-            np.asarray(idx, dtype=np.int64),
-            self.state,
-            self.ints,
-            self.plant,
-            self.wind,
-            self.episode,
-            self.noise,
-            obs,
-            out,
-            self.work,
-        )
+        reset_robots(np.asarray(idx, dtype=np.int64), self.rows, self.noise, obs, out)
 
     # --------------------------------------------------------------------------- step
     def step(self, action: np.ndarray, obs: np.ndarray, out: np.ndarray) -> None:
         """Advance every active robot one control step (``action`` is (N, action_dim))."""
-        need = self._step(
-            self.state,
-            self.ints,
-            self.plant,
-            self.nominal_row,
-            self.wind,
-            self.episode,
-            self.noise,
-            action,
-            self.task_row,
-            obs,
-            out,
-            self.work,
-            self.wind_buf,
-        )
+        need = self._step(self.rows, self.noise, action, obs, out, self.blocks)
         if need < 0:
             raise ValueError("action contains NaN or inf; actions must be finite")
-        if need:
+        if need and self.noisy:
             for i in np.flatnonzero(self.ints[:, L.I_ROW] >= self.noise.shape[1]):
                 self._refill(i)
 
@@ -271,7 +278,6 @@ INFO_COLUMNS = {
     "qd": (L.O_QD, 3),
     "q_ref": (L.O_QREF, 3),
     "qd_ref": (L.O_QDREF, 3),
-    "qdd_ref": (L.O_QDDREF, 3),
     "tensions": (L.O_T, 4),
     "tensions_cmd": (L.O_TCMD, 4),
     "wind_velocity": (L.O_WINDV, 3),
@@ -288,12 +294,56 @@ _ARRAYS = [(k, c, c + w) for k, (c, w) in INFO_COLUMNS.items() if w]
 _SCALARS = [(k, c, INFO_SCALAR_TYPES.get(k, float)) for k, (c, w) in INFO_COLUMNS.items() if not w]
 
 
-def info_from_row(o: np.ndarray) -> dict:
-    """The info dict of one robot: views into its fresh output row ``o``, and scalars."""
-    info = {k: o[a:b] for k, a, b in _ARRAYS}
-    for k, c, cast in _SCALARS:
-        info[k] = cast(o[c])
-    return info
+def _cols(key: str) -> slice:
+    first, width = INFO_COLUMNS[key]
+    return slice(first, first + width)
+
+
+_Q, _QD, _QREF, _QDREF = _cols("q"), _cols("qd"), _cols("q_ref"), _cols("qd_ref")
+_T, _TCMD, _WV, _WF = (
+    _cols("tensions"),
+    _cols("tensions_cmd"),
+    _cols("wind_velocity"),
+    _cols("wind_force"),
+)
+_SCALAR_SLICE = slice(L.O_WINDSPEED, L.O_TIME + 1)
+
+
+def info_from_row(
+    o: np.ndarray,
+    _q=_Q,
+    _qd=_QD,
+    _q_ref=_QREF,
+    _qd_ref=_QDREF,
+    _t=_T,
+    _t_cmd=_TCMD,
+    _wv=_WV,
+    _wf=_WF,
+    _scalars=_SCALAR_SLICE,
+    _failure=L.O_FAILURE,
+) -> dict:
+    """The info dict of one robot: views into its fresh output row ``o``, and scalars.
+
+    Spelled out, with its slices bound as defaults, because it runs at every step of the
+    single env; ``tests/test_env.py`` checks it against :func:`info_from_rows`.
+    """
+    wind_speed, feasible, error, wrench_error, t = o[_scalars].tolist()
+    return {
+        "q": o[_q],
+        "qd": o[_qd],
+        "q_ref": o[_q_ref],
+        "qd_ref": o[_qd_ref],
+        "tensions": o[_t],
+        "tensions_cmd": o[_t_cmd],
+        "wind_velocity": o[_wv],
+        "wind_force": o[_wf],
+        "wind_speed": wind_speed,
+        "feasible": feasible > 0.5,
+        "wrench_error": wrench_error,
+        "error_m": error,
+        "t": t,
+        "failure": int(o[_failure]),
+    }
 
 
 def info_from_rows(o: np.ndarray) -> dict:

@@ -39,7 +39,7 @@ HOVER, CIRCLE, HELIX, FIGURE8, POINT_TO_POINT = 0, 1, 2, 3, 4
 MAX_WAYPOINTS = 8
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def reference_one(kind, p, t):
     """(x, y, z, ẋ, ẏ, ż, ẍ, ÿ, z̈) of the reference at time t."""
     cx, cy, cz = p[0], p[1], p[2]

@@ -79,19 +79,25 @@ def eog_speed(t, start, period, amplitude):
     return -0.37 * amplitude * math.sin(3.0 * math.pi * tau) * (1.0 - math.cos(TWO_PI * tau))
 
 
-@njit(cache=True)
-def wind_speed_one(w, t):
-    """V(t) of one wind row, m/s (turbulence excluded)."""
+@njit(cache=True, inline="always")
+def _speed_without_random(w, t):
     v = w[L.W_BASE]
     for g in range(int(w[L.W_NGUST])):
         c = L.W_GUST + 3 * g
         v += gust_speed(t, w[c], w[c + 1], w[c + 2])
     if w[L.W_RAMP_AMP] != 0.0:
         v += ramp_speed(t, w[L.W_RAMP_START], w[L.W_RAMP_PEAK], w[L.W_RAMP_HOLD], w[L.W_RAMP_AMP])
-    if w[L.W_RAND_AMP] != 0.0:
-        v += random_speed(t, w[L.W_RAND_AMP], w[L.W_RAND_OMEGA], w[L.W_RAND_PHASE])
     if w[L.W_EOG_AMP] != 0.0:
         v += eog_speed(t, w[L.W_EOG_START], w[L.W_EOG_PERIOD], w[L.W_EOG_AMP])
+    return v
+
+
+@njit(cache=True)
+def wind_speed_one(w, t):
+    """V(t) of one wind row, m/s (turbulence excluded)."""
+    v = _speed_without_random(w, t)
+    if w[L.W_RAND_AMP] != 0.0:
+        v += random_speed(t, w[L.W_RAND_AMP], w[L.W_RAND_OMEGA], w[L.W_RAND_PHASE])
     return v
 
 
@@ -106,22 +112,76 @@ def wind_velocity_one(w, t, tu, tv, tw):
     return along * c - tv * s, along * s + tv * c, tw, v
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def fill_wind_samples(w, t0, h, nsub, dt, turb0, turb1, buf):
-    """Wind velocity at t0 + i h/2, i = 0 … 2 nsub, into ``buf`` (2 nsub + 1, ≥3).
+    """Wind velocity at t0 + i h/2, i = 0 … 2 nsub, into ``buf`` [3 i + axis] (flat).
 
-    The turbulence goes linearly from ``turb0`` at t0 to ``turb1`` at t0 + dt.
+    The turbulence goes linearly from ``turb0`` at t0 to ``turb1`` at t0 + dt. Same
+    values as :func:`wind_velocity_one` at each sample time (to rounding), computed
+    faster: a gust, ramp or extreme gust is evaluated only at samples inside its window,
+    the random component's cosine advances by exact rotations and a constant heading is
+    read from the row. Returns V(t) at the last sample (turbulence excluded).
     """
-    for i in range(2 * nsub + 1):
-        s = 0.5 * h * i
-        f = s / dt
-        tu = turb0[0] + f * (turb1[0] - turb0[0])
-        tv = turb0[1] + f * (turb1[1] - turb0[1])
-        tw = turb0[2] + f * (turb1[2] - turb0[2])
-        buf[i, 0], buf[i, 1], buf[i, 2], _ = wind_velocity_one(w, t0 + s, tu, tv, tw)
+    hh = 0.5 * h
+    n = 2 * nsub + 1
+    t_end = t0 + hh * (n - 1)
+    # Values read inside the loops are copied to locals first: ``buf`` might alias the
+    # rows they come from, which would force a reload after every store.
+    base = w[L.W_BASE]
+    for i in range(n):  # V(t) without turbulence, accumulated in the x slots
+        buf[3 * i] = base
+    for g in range(int(w[L.W_NGUST])):
+        c = L.W_GUST + 3 * g
+        if w[c] <= t_end and w[c] + w[c + 1] >= t0:
+            for i in range(n):
+                buf[3 * i] += gust_speed(t0 + hh * i, w[c], w[c + 1], w[c + 2])
+    if (
+        w[L.W_RAMP_AMP] != 0.0
+        and w[L.W_RAMP_START] <= t_end
+        and (w[L.W_RAMP_PEAK] + w[L.W_RAMP_HOLD] >= t0)
+    ):
+        for i in range(n):
+            buf[3 * i] += ramp_speed(
+                t0 + hh * i, w[L.W_RAMP_START], w[L.W_RAMP_PEAK], w[L.W_RAMP_HOLD], w[L.W_RAMP_AMP]
+            )
+    if (
+        w[L.W_EOG_AMP] != 0.0
+        and w[L.W_EOG_START] <= t_end
+        and (w[L.W_EOG_START] + w[L.W_EOG_PERIOD] >= t0)
+    ):
+        for i in range(n):
+            buf[3 * i] += eog_speed(
+                t0 + hh * i, w[L.W_EOG_START], w[L.W_EOG_PERIOD], w[L.W_EOG_AMP]
+            )
+    amp = w[L.W_RAND_AMP]
+    if amp != 0.0:  # cos(ω t + φ) from t0 on, by exact rotations of ω h/2
+        arg = w[L.W_RAND_OMEGA] * t0 + w[L.W_RAND_PHASE]
+        rc, rs = math.cos(arg), math.sin(arg)
+        dc, ds = w[L.W_RAND_DC], w[L.W_RAND_DS]
+        for i in range(n):
+            buf[3 * i] += amp * rc
+            rc, rs = rc * dc - rs * ds, rs * dc + rc * ds
+    speed = buf[3 * (n - 1)]
+    # Turbulence, interpolated linearly over the control step, and the heading.
+    step = hh / dt
+    u0, v0, w0 = turb0[0], turb0[1], turb0[2]
+    du, dv, dw = turb1[0] - u0, turb1[1] - v0, turb1[2] - w0
+    turn = w[L.W_TURN]
+    c, s = w[L.W_COS_HEADING], w[L.W_SIN_HEADING]
+    psi0 = w[L.W_HEADING] + turn * t0
+    for i in range(n):
+        f = step * i
+        if turn != 0.0:
+            c, s = math.cos(psi0 + turn * hh * i), math.sin(psi0 + turn * hh * i)
+        along = buf[3 * i] + u0 + f * du
+        tv = v0 + f * dv
+        buf[3 * i] = along * c - tv * s
+        buf[3 * i + 1] = along * s + tv * c
+        buf[3 * i + 2] = w0 + f * dw
+    return speed
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def turbulence_step_one(w, turb, noise, out):
     """One exact OU step per axis: out = a turb + σ √(1 − a²) noise."""
     for j in range(3):
@@ -345,15 +405,24 @@ class WindSpec:
             return np.full(3, np.inf)
         return self.turbulence.length_scales() / self.mean_speed
 
-    def encode(self, dt: float) -> np.ndarray:
-        """The kernel's wind row for control step ``dt``; the random draw is left at R = 0."""
+    def encode(self, dt: float, substeps: int = 10) -> np.ndarray:
+        """The kernel's wind row for control step ``dt`` split into ``substeps`` RK4 steps.
+
+        The random draw is left at R = 0; the environment sets it at each reset.
+        """
         w = np.zeros(L.W_SIZE)
         w[L.W_BASE] = self.base
         w[L.W_HEADING] = math.radians(self.heading_deg)
+        w[L.W_COS_HEADING] = math.cos(w[L.W_HEADING])
+        w[L.W_SIN_HEADING] = math.sin(w[L.W_HEADING])
         w[L.W_TURN] = math.radians(self.heading_rate_deg_s)
+        w[L.W_RAND_DC] = 1.0
         if self.random is not None:
             w[L.W_RAND_MAX] = self.random.amplitude
             w[L.W_RAND_OMEGA] = self.random.omega
+            half = 0.5 * dt / substeps
+            w[L.W_RAND_DC] = math.cos(self.random.omega * half)
+            w[L.W_RAND_DS] = math.sin(self.random.omega * half)
         if self.ramp is not None:
             r = self.ramp
             w[L.W_RAMP_START : L.W_RAMP_AMP + 1] = (r.start, r.peak, r.hold, r.amplitude)

@@ -149,6 +149,22 @@ def test_reward_formula():
     assert info["error_m"] == pytest.approx(np.linalg.norm(info["q"] - info["q_ref"]))
 
 
+def test_single_info_matches_the_batched_layout():
+    from cable_env.simulation import INFO_COLUMNS, info_from_row, info_from_rows
+
+    env = gym.make("CableRobot-v0", scenario="paper", action_mode="wrench").unwrapped
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([0.1, 2.0, 0.0], dtype=np.float32))  # infeasible
+    row = env._out[0]
+    assert set(info) == set(INFO_COLUMNS)
+    batched = info_from_rows(row[None])
+    for key, value in info_from_row(row).items():
+        np.testing.assert_array_equal(np.asarray(value), batched[key][0], err_msg=key)
+        assert type(value) is type(info[key])
+    assert info["error_m"] == pytest.approx(np.linalg.norm(info["q"] - info["q_ref"]))
+    assert not info["feasible"] and info["wrench_error"] > 1.0
+
+
 def test_observation_decodes_to_the_true_state_without_noise():
     env = gym.make("CableRobot-v0", scenario="paper")
     obs, _ = env.reset(seed=0)

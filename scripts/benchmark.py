@@ -1,0 +1,203 @@
+"""Throughput benchmark of the simulation, against Gymnasium's own environments.
+
+    python scripts/benchmark.py [--quick]
+
+Prints, in one run (so the figures share the machine's state):
+
+- single-env steps/s through ``gymnasium.make("CableRobot-v0")`` (tension mode, ``paper``)
+  and through ``gymnasium.make("Pendulum-v1")``, and their ratio;
+- native vector env steps/s at N = 1, 64, 1024, 4096 and Gymnasium's ``CartPole-v1``
+  native vector env at N = 4096, and that ratio;
+- MSMC + env, batched, steps/s at N = 4096 (when the baselines are installed);
+- first-call latency (compilation, cold and cached) and memory per robot.
+
+Steps/s of a vector env count robot-steps (N per call). Each figure is the best of
+``--repeats`` timed runs, which filters out other load on a shared machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+
+import gymnasium as gym
+import numpy as np
+
+import cable_env  # noqa: F401  (registers CableRobot-v0)
+
+HOLD = -0.78  # tension action that about holds the payload
+
+
+def best_rate(run: Callable[[], int], repeats: int) -> float:
+    """Largest items/s over ``repeats`` calls of ``run`` (which returns its item count)."""
+    best = 0.0
+    for _ in range(repeats):
+        t = time.perf_counter()
+        n = run()
+        best = max(best, n / (time.perf_counter() - t))
+    return best
+
+
+def single_env_rate(env_id: str, steps: int, repeats: int, **kwargs) -> float:
+    env = gym.make(env_id, **kwargs)
+    env.reset(seed=0)
+    shape = env.action_space.shape
+    action = np.full(shape, HOLD if env_id.startswith("CableRobot") else 0.0, dtype=np.float32)
+
+    def run() -> int:
+        for _ in range(steps):
+            _, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                env.reset()
+        return steps
+
+    run()  # warm-up (and compilation)
+    return best_rate(run, repeats)
+
+
+def vector_env_rate(env_id: str, n: int, steps: int, repeats: int, **kwargs) -> float:
+    envs = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
+    envs.reset(seed=0)
+    if env_id.startswith("CableRobot"):
+        actions = np.full(envs.action_space.shape, HOLD, dtype=np.float32)
+    else:
+        actions = np.ones(envs.action_space.shape, dtype=envs.action_space.dtype)
+
+    def run() -> int:
+        for _ in range(steps):
+            envs.step(actions)
+        return steps * n
+
+    run()
+    return best_rate(run, repeats)
+
+
+def msmc_rate(n: int, steps: int, repeats: int) -> float | None:
+    try:
+        from baselines import make_policy
+    except ImportError:
+        return None
+    envs = gym.make_vec("CableRobot-v0", num_envs=n, vectorization_mode="vector_entry_point")
+    policy = make_policy("msmc", envs)
+    obs, _ = envs.reset(seed=0)
+    policy.reset()
+
+    def run() -> int:
+        nonlocal obs
+        for _ in range(steps):
+            action = policy.predict(obs, deterministic=True)
+            obs, *_ = envs.step(action)
+        return steps * n
+
+    run()
+    return best_rate(run, repeats)
+
+
+FIRST_CALL = """
+import time
+t0 = time.perf_counter()
+import gymnasium as gym, numpy as np, cable_env
+t1 = time.perf_counter()
+env = gym.make("CableRobot-v0")
+env.reset(seed=0)
+env.step(np.full(4, -0.78, dtype=np.float32))
+t2 = time.perf_counter()
+v = gym.make_vec("CableRobot-v0", num_envs=512, vectorization_mode="vector_entry_point")
+v.reset(seed=0)
+v.step(np.full((512, 4), -0.78, dtype=np.float32))
+t3 = time.perf_counter()
+print(t1 - t0, t2 - t1, t3 - t2)
+"""
+
+
+def first_call_latency() -> dict[str, list[float]]:
+    """Import, first single step and first parallel vector step, cold then cached."""
+    out = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        for label in ("cold", "cached"):
+            res = subprocess.run(
+                [sys.executable, "-c", FIRST_CALL],
+                env=env,
+                check=True,
+                capture_output=True,
+                text=True,
+            )
+            out[label] = [float(x) for x in res.stdout.split()]
+    return out
+
+
+def memory_per_robot(n: int, scenario: str) -> float:
+    """Bytes of simulation arrays per robot in a vector env of ``n`` robots."""
+    envs = gym.make_vec(
+        "CableRobot-v0", num_envs=n, vectorization_mode="vector_entry_point", scenario=scenario
+    )
+    envs.reset(seed=0)
+    sim = envs.unwrapped._sim
+    arrays = [v for v in vars(sim).values() if isinstance(v, np.ndarray)]
+    per_step = envs.unwrapped._obs.nbytes + envs.unwrapped._out.nbytes
+    return (sum(a.nbytes for a in arrays) + per_step) / n
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer steps (a smoke run)")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--json", help="also write the figures to this JSON file")
+    args = parser.parse_args()
+    scale = 0.1 if args.quick else 1.0
+    single_steps = int(20000 * scale)
+    r = args.repeats
+    results: dict[str, float | dict | None] = {}
+
+    cable = single_env_rate("CableRobot-v0", single_steps, r, scenario="paper")
+    pendulum = single_env_rate("Pendulum-v1", single_steps, r)
+    results.update(single_cable=cable, single_pendulum=pendulum)
+    print("single env (gymnasium.make, steps/s)")
+    print(f"  CableRobot-v0 (paper, tension) {cable:12,.0f}")
+    print(f"  Pendulum-v1                    {pendulum:12,.0f}")
+    print(f"  ratio                          {cable / pendulum:12.2f}   (target >= 1.5)")
+
+    print("native vector env (robot-steps/s)")
+    for n in (1, 64, 1024, 4096):
+        steps = max(10, int(scale * (20000 if n == 1 else 200000 // n + 50)))
+        rate = vector_env_rate("CableRobot-v0", n, steps, r, scenario="paper")
+        results[f"vector_{n}"] = rate
+        print(f"  CableRobot-v0 N = {n:<5d}         {rate:12,.0f}")
+    cartpole = vector_env_rate("CartPole-v1", 4096, max(10, int(300 * scale)), r)
+    results["cartpole_vector_4096"] = cartpole
+    ratio = results["vector_4096"] / cartpole
+    print(f"  CartPole-v1   N = 4096          {cartpole:12,.0f}")
+    print(f"  ratio at N = 4096              {ratio:12.3f}   (target >= 0.1)")
+
+    msmc = msmc_rate(4096, max(5, int(60 * scale)), r)
+    results["msmc_vector_4096"] = msmc
+    if msmc is not None:
+        print(f"MSMC + env, N = 4096 (robot-steps/s) {msmc:12,.0f}")
+
+    latency = first_call_latency()
+    results["first_call_s"] = latency
+    print("first call (s): import, first single step, first 512-robot step")
+    for label, (imp, single, vector) in latency.items():
+        print(f"  {label:<7s} {imp:6.2f} {single:6.2f} {vector:6.2f}")
+    for scenario in ("paper", "dryden-moderate"):
+        mem = memory_per_robot(4096, scenario)
+        results[f"bytes_per_robot_{scenario}"] = mem
+        print(f"memory per robot (N = 4096, {scenario}): {mem / 1024:.1f} KiB")
+    print(
+        f"threads: {os.cpu_count()} cores, numba threads "
+        f"{__import__('numba').config.NUMBA_NUM_THREADS}"
+    )
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump(results, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
