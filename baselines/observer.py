@@ -1,0 +1,58 @@
+"""Nonlinear disturbance observer (Chen 2000; paper eqs. 10–11), batched over robots.
+
+Model: M q̈ + G = τ + d with M = m I, G = m g e_z and τ = W(q) T the cable force from the
+measured (applied) tensions. With L = c I and p(q̇) = c m q̇ (so ∂p/∂q̇ = L M):
+
+    d̂ = z + c m q̇,    ż = −c z + c (G − τ − c m q̇),
+
+which gives d̂̇ = c (d − d̂): a first-order lag of bandwidth c on the true disturbance.
+A constant d is tracked to 95 % in 3/c seconds; a ramp of slope r lags by r/c. Measured
+velocity noise reaches d̂ with gain c m. Discretised exactly for inputs held over dt
+(zero-order hold): z⁺ = e^(−c dt) z + (1 − e^(−c dt)) (G − τ − c m q̇).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cable_env import geometry
+from cable_env.params import PlantParams
+
+__all__ = ["DisturbanceObserver"]
+
+
+class DisturbanceObserver:
+    """d̂ for N robots from measured position, velocity and applied tensions."""
+
+    def __init__(self, params: PlantParams, dt: float, bandwidth: float = 15.0) -> None:
+        if not (math.isfinite(bandwidth) and bandwidth > 0):
+            raise ValueError(f"observer bandwidth must be positive, got {bandwidth!r}")
+        self.params = params
+        self.bandwidth = bandwidth  # c, rad/s
+        self.decay = math.exp(-bandwidth * dt)
+        self.gravity = np.array([0.0, 0.0, params.mass * params.gravity])
+        self.z = np.zeros((0, 3))
+
+    def reset(self, num_envs: int) -> None:
+        self.z = np.zeros((num_envs, 3))
+
+    def restart(self, mask: np.ndarray, velocity: np.ndarray) -> None:
+        """Start robots in ``mask`` from d̂ = 0 (the observer knows nothing yet)."""
+        self.z[mask] = -self.bandwidth * self.params.mass * velocity[mask]
+
+    def estimate(self, velocity: np.ndarray) -> np.ndarray:
+        """d̂ = z + c m q̇ at the current step, (N, 3) N."""
+        return self.z + self.bandwidth * self.params.mass * velocity
+
+    def cable_force(self, position: np.ndarray, tensions: np.ndarray) -> np.ndarray:
+        """τ = W(q) T from measured position and tensions, (N, 3) N."""
+        w = geometry.structure_matrix(position, self.params)
+        return np.einsum("nij,nj->ni", w, tensions)
+
+    def update(self, position: np.ndarray, velocity: np.ndarray, tensions: np.ndarray) -> None:
+        """Advance z over one step with this step's measurements held (exact ZOH)."""
+        tau = self.cable_force(position, tensions)
+        target = self.gravity - tau - self.bandwidth * self.params.mass * velocity
+        self.z = self.decay * self.z + (1.0 - self.decay) * target

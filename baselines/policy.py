@@ -1,0 +1,162 @@
+"""The policy protocol shared by classical controllers and learned agents.
+
+Every policy is batched over N robots and deterministic when asked:
+
+- ``reset(num_envs=None)`` clears internal state (observer, integrators, modes);
+- ``predict(obs, deterministic=True, episode_start=None, info=None)`` maps observations
+  (N, 22) or (22,) to tension actions (N, 4) or (4,) of ``CableRobot-v0`` in tension mode.
+  ``episode_start`` (N,) bool marks robots whose observation is the first of an episode,
+  so stateful controllers restart them (as for SB3's recurrent policies).
+  ``info`` is read only by policies with ``privileged = True`` (the ``oracle``); every
+  other policy sees the observation alone, never the true wind or state.
+
+:class:`ForceController` is the shared machinery of the classical controllers: each
+subclass computes a desired cable force u (the force W T the cables should exert on the
+payload), optionally minus a disturbance estimate, and the closed-form tension
+distribution of :mod:`cable_env.allocation` turns u into tensions.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from baselines.observer import DisturbanceObserver
+from cable_env.allocation import distribute_tensions
+from cable_env.observation import decode_observation
+from cable_env.params import PlantParams
+
+__all__ = ["DISTURBANCE_MODES", "ForceController", "Policy"]
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """What the evaluator needs of any policy."""
+
+    name: str
+    privileged: bool
+
+    def reset(self, num_envs: int | None = None) -> None: ...
+
+    def predict(
+        self,
+        obs: np.ndarray,
+        deterministic: bool = True,
+        episode_start: np.ndarray | None = None,
+        info: dict[str, Any] | None = None,
+    ) -> np.ndarray: ...
+
+
+DISTURBANCE_MODES = ("none", "observer", "true")
+
+
+def as_gain(value: float | np.ndarray, name: str) -> np.ndarray:
+    """A gain as an array broadcastable against (N, 3): scalar, or one value per robot."""
+    arr = np.asarray(value, dtype=float)
+    if not np.isfinite(arr).all():
+        raise ValueError(f"gain {name} must be finite, got {value!r}")
+    return arr if arr.ndim == 0 else arr.reshape(-1, 1)
+
+
+class ForceController:
+    """Base of the classical controllers: decode, estimate, allocate, map to actions.
+
+    Args:
+        params: the nominal plant (``env.unwrapped.nominal_params``).
+        dt: control step, s.
+        disturbance: ``"none"``, ``"observer"`` (subtract the NDOB estimate d̂) or
+            ``"true"`` (subtract the true wind force from ``info``: privileged).
+        observer_bandwidth: c of the observer, rad/s.
+    """
+
+    name = "force-controller"
+
+    def __init__(
+        self,
+        params: PlantParams,
+        dt: float,
+        disturbance: str = "none",
+        observer_bandwidth: float = 15.0,
+    ) -> None:
+        if disturbance not in DISTURBANCE_MODES:
+            raise ValueError(f"disturbance must be one of {DISTURBANCE_MODES}")
+        self.params = params
+        self.dt = dt
+        self.disturbance = disturbance
+        self.privileged = disturbance == "true"
+        self.mass = params.mass
+        self.gravity_force = np.array([0.0, 0.0, params.mass * params.gravity])
+        self.observer = (
+            DisturbanceObserver(params, dt, observer_bandwidth)
+            if disturbance == "observer"
+            else None
+        )
+        self.num_envs = 0
+        self.last_force = np.zeros((0, 3))  # u of the last call (after −d̂), N
+        self.last_estimate = np.zeros((0, 3))  # d̂ of the last call, N
+        self.last_feasible = np.zeros(0, dtype=bool)
+        self._fresh = np.zeros(0, dtype=bool)
+
+    # -------------------------------------------------------------- per-law hooks
+    def init_state(self, num_envs: int) -> None:
+        """Allocate the law's per-robot state (integrators, modes)."""
+
+    def restart(self, mask: np.ndarray, o: dict[str, np.ndarray]) -> None:
+        """Restart the law's state of robots in ``mask`` at observation ``o``."""
+
+    def force(self, o: dict[str, np.ndarray]) -> np.ndarray:
+        """Desired cable force u (N, 3), N, before the disturbance estimate is removed."""
+        raise NotImplementedError
+
+    # ----------------------------------------------------------------- protocol
+    def reset(self, num_envs: int | None = None) -> None:
+        if num_envs is not None:
+            self.num_envs = int(num_envs)
+        n = self.num_envs
+        self.init_state(n)
+        if self.observer is not None:
+            self.observer.reset(n)
+        self._fresh = np.ones(n, dtype=bool)
+
+    def predict(
+        self,
+        obs: np.ndarray,
+        deterministic: bool = True,
+        episode_start: np.ndarray | None = None,
+        info: dict[str, Any] | None = None,
+    ) -> np.ndarray:
+        obs = np.asarray(obs)
+        single = obs.ndim == 1
+        batch = obs[None] if single else obs
+        if not np.isfinite(batch).all():
+            raise ValueError(f"{self.name}: observation contains NaN or inf")
+        o = decode_observation(batch)
+        n = len(batch)
+        if n != self.num_envs:
+            self.reset(n)
+        start = self._fresh.copy()
+        if episode_start is not None:
+            start |= np.asarray(episode_start, dtype=bool).reshape(n)
+        if start.any():
+            self.restart(start, o)
+            if self.observer is not None:
+                self.observer.restart(start, o["velocity"])
+            self._fresh[start] = False
+        u = self.force(o)
+        if self.observer is not None:
+            d_hat = self.observer.estimate(o["velocity"])
+            self.observer.update(o["position"], o["velocity"], o["tensions"])
+        elif self.privileged:
+            if info is None or "wind_force" not in info:
+                raise ValueError(f"{self.name} is privileged: pass the env's info to predict()")
+            d_hat = np.asarray(info["wind_force"], dtype=float).reshape(n, 3)
+        else:
+            d_hat = np.zeros((n, 3))
+        u = u - d_hat
+        alloc = distribute_tensions(o["position"], u, self.params)
+        self.last_force, self.last_estimate, self.last_feasible = u, d_hat, alloc.feasible
+        p = self.params
+        action = 2.0 * (alloc.tensions - p.tension_min) / (p.tension_max - p.tension_min) - 1.0
+        action = action.astype(np.float32)
+        return action[0] if single else action
