@@ -1,0 +1,24 @@
+"""Score a policy on the benchmark's scenarios, or build the leaderboard.
+
+python evaluate.py --policy msmc
+python evaluate.py --policy smc --scenario paper crosswind --seeds 0 1 2 --json out.json
+python evaluate.py --policy residual --model runs/sac/best_model.zip --split test
+python evaluate.py --leaderboard [--out leaderboard]
+"""
+
+from __future__ import annotations
+
+import sys
+
+
+def main(argv: list[str] | None = None) -> int:
+    from cable_env.cli import build_parser, run_evaluate
+
+    args = build_parser(__doc__.splitlines()[0]).parse_args(argv)
+    from agents.registry import all_policy_names, make_any_policy
+
+    return run_evaluate(args, make_any_policy, all_policy_names())
+
+
+if __name__ == "__main__":
+    sys.exit(main())

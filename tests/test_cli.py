@@ -1,0 +1,127 @@
+"""evaluate.py from the outside: tables, files, errors, interruption."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+EVALUATE = ROOT / "evaluate.py"
+
+
+def run(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(EVALUATE), *args], cwd=cwd, capture_output=True,
+                          text=True, timeout=600)  # fmt: skip
+
+
+def test_default_run_prints_the_msmc_table(tmp_path):
+    res = run(cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert "policy msmc" in res.stdout
+    lines = res.stdout.splitlines()
+    assert any(line.startswith("paper ") for line in lines)
+    assert any(line.startswith("overall ") for line in lines)
+    assert "RMSE [mm]" in res.stdout
+
+
+def test_json_layout_and_same_seeds_same_numbers(tmp_path):
+    args = ("--policy", "smc", "--scenario", "paper", "crosswind", "--seeds", "0", "1")
+    for name in ("a.json", "b.json"):
+        res = run(*args, "--json", name, cwd=tmp_path)
+        assert res.returncode == 0, res.stderr
+    a = json.loads((tmp_path / "a.json").read_text())
+    b = json.loads((tmp_path / "b.json").read_text())
+    assert a["policy"] == "smc"
+    assert set(a["scenarios"]) == {"paper", "crosswind"}
+    entry = a["scenarios"]["paper"]
+    assert entry["episodes"] == 2 and entry["seeds"] == [0, 1]
+    for metric in ("rmse_m", "rmse_x_m", "max_error_m", "iae_m_s", "itae_m_s2", "vel_rmse_m_s",
+                   "settling_time_s", "tension_tv_n_per_s", "tension_hf_fraction",
+                   "tension_min_n", "tension_max_n", "saturation_fraction",
+                   "infeasible_fraction", "cable_energy_j", "failure_rate", "return"):  # fmt: skip
+        assert set(entry["metrics"][metric]) == {"mean", "std", "ci95"}
+        assert set(a["overall"][metric]) == {"mean", "std", "ci95"}
+    meta = a["meta"]
+    assert meta["seeds"] == [0, 1] and set(meta["scenario_hashes"]) == {"paper", "crosswind"}
+    assert "numpy" in meta["packages"] and meta["git_sha"]
+    assert a["scenarios"] == b["scenarios"] and a["overall"] == b["overall"]
+
+
+def test_scenario_file_and_plots(tmp_path):
+    (tmp_path / "gusty.toml").write_text(
+        'name = "gusty"\nduration = 3.0\n[wind]\nbase = 4.0\n[[wind.gust]]\n'
+        "start = 1.0\nperiod = 1.0\namplitude = 5.0\n"
+    )
+    res = run("--scenario-file", "gusty.toml", "--seeds", "3", "--plot", "figs", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert "gusty" in res.stdout
+    names = sorted(p.name for p in (tmp_path / "figs").iterdir())
+    assert names == sorted(f"{k}_gusty.png" for k in ("wind", "tracking_position",
+                           "tracking_velocity", "tensions", "path3d"))  # fmt: skip
+    assert all((tmp_path / "figs" / n).stat().st_size > 10_000 for n in names)
+
+
+def test_leaderboard_writes_three_files(tmp_path):
+    res = run("--leaderboard", "--scenario", "paper", "--seeds", "0", "--out", "lb", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    md = (tmp_path / "lb" / "leaderboard.md").read_text()
+    csv = (tmp_path / "lb" / "leaderboard.csv").read_text().splitlines()
+    doc = json.loads((tmp_path / "lb" / "leaderboard.json").read_text())
+    ranking = doc["ranking"]
+    assert [r["rank"] for r in ranking] == list(range(1, len(ranking) + 1))
+    rmse = [r["rmse_m"] for r in ranking]
+    assert rmse == sorted(rmse)
+    assert {r["policy"] for r in ranking} >= {"msmc", "smc", "pd", "pid", "ctc", "oracle"}
+    assert len(csv) == len(ranking) + 1 and csv[0].startswith("rank,policy,rmse_m")
+    assert "| 1 |" in md and doc["meta"]["episodes_per_policy"] == 1
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (("--policy", "lqr"), "unknown policy 'lqr'"),
+        (("--scenario", "hurricane"), "unknown scenario 'hurricane'"),
+        (("--scenario-file", "broken.toml"), "invalid TOML"),
+        (("--scenario-file", "absent.toml"), "cannot read scenario file"),
+        (("--policy", "residual", "--model", "absent.zip"), "absent.zip"),
+        (("--policy", "residual"), "needs --model"),
+        (("--seeds", "1", "x"), "invalid int value"),
+        (("--seeds", "-3"), "non-negative"),
+        (("--split", "validation"), "invalid choice"),
+    ],
+)
+def test_bad_input_is_one_line_and_no_traceback(tmp_path, args, needle):
+    (tmp_path / "broken.toml").write_text('name = "x"\n[wind\n')
+    res = run(*args, cwd=tmp_path)
+    assert res.returncode != 0
+    assert "Traceback" not in res.stderr
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, res.stderr
+    assert lines[0].startswith("error:") and needle in lines[0]
+
+
+def test_interrupted_leaderboard_leaves_earlier_files_intact(tmp_path):
+    out = tmp_path / "lb"
+    out.mkdir()
+    old = {name: f"old {name}\n" for name in ("leaderboard.md", "leaderboard.csv",
+                                              "leaderboard.json")}  # fmt: skip
+    for name, text in old.items():
+        (out / name).write_text(text)
+    proc = subprocess.Popen([sys.executable, str(EVALUATE), "--leaderboard", "--out", "lb"],
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)  # fmt: skip
+    time.sleep(4.0)  # well inside the run, which takes tens of seconds
+    os.kill(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    assert sorted(p.name for p in out.iterdir()) == sorted(old)
+    for name, text in old.items():
+        assert (out / name).read_text() == text
