@@ -119,20 +119,20 @@ class ForceController:
             self.observer.reset(n)
         self._fresh = np.ones(n, dtype=bool)
 
-    def predict(
+    def desired_force(
         self,
         obs: np.ndarray,
-        deterministic: bool = True,
         episode_start: np.ndarray | None = None,
         info: dict[str, Any] | None = None,
-    ) -> np.ndarray:
-        obs = np.asarray(obs)
-        single = obs.ndim == 1
-        batch = obs[None] if single else obs
-        if not np.isfinite(batch).all():
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """u − d̂ for a batch (N, 22) of observations, and the decoded observation.
+
+        Advances the controller's state (observer, integrators, modes) by one step.
+        """
+        if not np.isfinite(obs).all():
             raise ValueError(f"{self.name}: observation contains NaN or inf")
-        o = decode_observation(batch)
-        n = len(batch)
+        o = decode_observation(obs)
+        n = len(obs)
         if n != self.num_envs:
             self.reset(n)
         start = self._fresh.copy()
@@ -153,10 +153,26 @@ class ForceController:
             d_hat = np.asarray(info["wind_force"], dtype=float).reshape(n, 3)
         else:
             d_hat = np.zeros((n, 3))
-        u = u - d_hat
-        alloc = distribute_tensions(o["position"], u, self.params)
-        self.last_force, self.last_estimate, self.last_feasible = u, d_hat, alloc.feasible
+        self.last_estimate = d_hat
+        return u - d_hat, o
+
+    def tension_action(self, position: np.ndarray, force: np.ndarray) -> np.ndarray:
+        """Allocate ``force`` at ``position`` and map the tensions to actions in [−1, 1]."""
+        alloc = distribute_tensions(position, force, self.params)
+        self.last_force, self.last_feasible = force, alloc.feasible
         p = self.params
         action = 2.0 * (alloc.tensions - p.tension_min) / (p.tension_max - p.tension_min) - 1.0
-        action = action.astype(np.float32)
+        return action.astype(np.float32)
+
+    def predict(
+        self,
+        obs: np.ndarray,
+        deterministic: bool = True,
+        episode_start: np.ndarray | None = None,
+        info: dict[str, Any] | None = None,
+    ) -> np.ndarray:
+        obs = np.asarray(obs)
+        single = obs.ndim == 1
+        force, o = self.desired_force(obs[None] if single else obs, episode_start, info)
+        action = self.tension_action(o["position"], force)
         return action[0] if single else action

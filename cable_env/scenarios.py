@@ -163,8 +163,10 @@ class RandomGustScenarios:
     """Seeded generator of training scenarios with randomised gusts.
 
     Each :meth:`sample` draws, from the environment's generator: base wind, heading,
-    1…``max_gusts`` gusts, an optional ramp, the random component and (sometimes) light
-    Dryden turbulence. Ranges are uniform and documented by the fields.
+    1…``max_gusts`` gusts, an optional ramp, the random component, (sometimes) light
+    Dryden turbulence, and the true payload mass and winch lag (domain randomisation;
+    the controllers keep the nominal 5 kg model). Ranges are uniform and documented by
+    the fields.
     """
 
     name: str = "random-gusts"
@@ -182,6 +184,9 @@ class RandomGustScenarios:
     random_amplitude_range: tuple[float, float] = (0.0, 1.5)  # m/s
     random_omega_range: tuple[float, float] = (0.5, 3.0)  # rad/s
     turbulence_probability: float = 0.3  # light Dryden
+    # Plant randomisation (unknown to controllers, whose nominal plant stays the §1 one).
+    mass_range: tuple[float, float] = (4.0, 7.0)  # kg
+    actuator_tau_range: tuple[float, float] = (0.02, 0.25)  # s
     plant: PlantParams = field(default_factory=PlantParams)
     nominal: PlantParams = field(default_factory=PlantParams)
     sensor: SensorParams = field(default_factory=SensorParams)
@@ -223,6 +228,11 @@ class RandomGustScenarios:
             random=random,
             turbulence=turbulence,
         )
+        plant = replace(
+            self.plant,
+            mass=float(rng.uniform(*self.mass_range)),
+            actuator_tau=float(rng.uniform(*self.actuator_tau_range)),
+        )
         return Scenario(
             name=self.name,
             split=self.split,
@@ -230,7 +240,7 @@ class RandomGustScenarios:
             duration=d,
             trajectory=self.trajectory,
             wind=wind,
-            plant=self.plant,
+            plant=plant,
             nominal=self.nominal,
             sensor=self.sensor,
             source=self.source,

@@ -92,7 +92,11 @@ def test_sliding_surfaces_converge_on_a_calm_circle():
             assert not terminated
         surface = np.array(surface)
         assert surface[0] > 0.3  # starts 0.3 m off the reference
-        assert surface[-1000:].max() < 0.02, name
+        # With the winch lag τ_a the sign term keeps s in a band of about n τ_a (ṡ = −n
+        # sign(s) acting τ_a late); the smoothed near mode of MSMC has no such band.
+        band = 2.0 * float(policy.n) * P.actuator_tau if name == "smc" else 0.0
+        assert surface[-1000:].max() < max(0.02, band), name
+        assert surface[-1000:].max() < surface[0] / 50, name
         if name == "msmc-nodob":
             assert policy.near[0]  # ends in the integral (near) mode
 
