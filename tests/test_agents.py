@@ -1,0 +1,146 @@
+"""Residual agents: exact MSMC at zero residual, smoke training, save/load, resume, errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from agents.residual import (
+    ResidualPolicy,
+    ResidualVecEnv,
+    algorithm_class,
+    load_residual_policy,
+    zero_last_layer,
+)
+from agents.training import TrainArgs, load_config, train
+from baselines import make_policy
+from cable_env.evaluation import rollout
+from cable_env.params import PlantParams
+
+ROOT = Path(__file__).resolve().parent.parent
+P = PlantParams()
+DT = 0.01
+
+TINY = {
+    "n_envs": 2,
+    "residual_scale": 20.0,
+    "policy_kwargs": {"net_arch": [8, 8]},
+    "eval_freq": 10_000_000,
+    "eval_seeds": [10_000],
+    "eval_scenarios": ["base-wind"],
+    "checkpoint_freq": 200,
+    "torch_threads": 1,
+}
+HYPER = {
+    "sac": {"learning_starts": 50, "batch_size": 32, "buffer_size": 2000},
+    "td3": {"learning_starts": 50, "batch_size": 32, "buffer_size": 2000, "action_noise_std": 0.1},
+    "ppo": {"n_steps": 64, "batch_size": 32, "n_epochs": 1},
+}
+
+
+def tiny_config(tmp_path: Path, algo: str) -> Path:
+    path = tmp_path / f"{algo}.yaml"
+    path.write_text(yaml.safe_dump({"algo": algo, **TINY, "hyperparameters": HYPER[algo]}))
+    return path
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3", "ppo"])
+def test_untrained_residual_is_exactly_msmc(algo):
+    env = ResidualVecEnv(2, "train")
+    kwargs = {"policy_kwargs": {"net_arch": [8, 8]}}
+    if algo == "ppo":
+        kwargs["n_steps"] = 64
+    model = algorithm_class(algo)("MlpPolicy", env, seed=0, device="cpu", **kwargs)
+    zero_last_layer(model)
+    residual = ResidualPolicy(model, P, DT, 20.0)
+    msmc = make_policy("msmc", params=P, dt=DT)
+    a = rollout(residual, "dryden-moderate", [0, 1])
+    b = rollout(msmc, "dryden-moderate", [0, 1])
+    for ta, tb in zip(a.traces, b.traces, strict=True):
+        np.testing.assert_array_equal(ta.tensions_cmd, tb.tensions_cmd)
+        np.testing.assert_array_equal(ta.error, tb.error)
+
+
+def test_training_env_follows_sb3_conventions():
+    env = ResidualVecEnv(3, ["calm"], task=None)
+    env.seed(5)
+    obs = env.reset()
+    assert obs.shape == (3, 28) and obs.dtype == np.float32
+    assert env.observation_space.contains(obs[0])
+    np.testing.assert_allclose(obs[:, 22:25], env.core.base_force * 0.01, rtol=1e-6)
+    ends = 0
+    for _ in range(2000):
+        env.step_async(np.zeros((3, 3), dtype=np.float32))
+        obs, _, dones, infos = env.step_wait()
+        for i in np.flatnonzero(dones):
+            ends += 1
+            assert infos[i]["TimeLimit.truncated"] is True
+            assert infos[i]["terminal_observation"].shape == (28,)
+    assert ends == 3  # every robot's 20 s episode ended at the same step and restarted
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3", "ppo"])
+def test_smoke_training_save_load_and_resume(tmp_path, algo):
+    out = tmp_path / "run"
+    cfg = tiny_config(tmp_path, algo)
+    train(TrainArgs(algo, 300, 0, out, config=cfg, progress=False))
+    for name in ("model.zip", "best_model.zip", "config.yaml", "args.json", "command.txt",
+                 "profile.json", "best.json"):  # fmt: skip
+        assert (out / name).is_file(), name
+    assert any((out / "tb").rglob("events.out.tfevents.*"))
+    assert (out / "checkpoints" / "ckpt_300_steps.zip").is_file() or any(
+        (out / "checkpoints").glob("ckpt_*_steps.zip")
+    )
+    saved = yaml.safe_load((out / "config.yaml").read_text())
+    assert saved["algo"] == algo and saved["n_envs"] == 2
+    # Save/load: the loaded agent acts exactly as the in-memory one.
+    model = algorithm_class(algo).load(out / "model.zip", device="cpu")
+    loaded = load_residual_policy(out / "model.zip", P, DT)
+    direct = ResidualPolicy(model, P, DT, saved["residual_scale"])
+    a = rollout(loaded, "paper", [3])
+    b = rollout(direct, "paper", [3])
+    np.testing.assert_array_equal(a.traces[0].tensions_cmd, b.traces[0].tensions_cmd)
+    # Resume continues the step count from the last checkpoint.
+    steps_before = model.num_timesteps
+    train(TrainArgs(algo, 600, 0, out, resume=True, progress=False))
+    resumed = algorithm_class(algo).load(out / "model.zip", device="cpu")
+    assert resumed.num_timesteps >= 600 > steps_before
+    assert json.loads((out / "profile.json").read_text())["timesteps"] >= 600
+
+
+def test_train_refuses_to_overwrite_and_checks_configs(tmp_path):
+    out = tmp_path / "run"
+    train(TrainArgs("sac", 100, 0, out, config=tiny_config(tmp_path, "sac"), progress=False))
+    with pytest.raises(ValueError, match="already holds a run"):
+        train(TrainArgs("sac", 100, 0, out, config=tiny_config(tmp_path, "sac"), progress=False))
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("algo: sac\nlearning_rat: 0.1\n")
+    with pytest.raises(ValueError, match="unknown field"):
+        load_config("sac", bad)
+    with pytest.raises(ValueError, match="unknown algorithm"):
+        load_config("dqn")
+    for algo in ("sac", "td3", "ppo"):
+        assert load_config(algo)["hyperparameters"]  # the shipped files parse
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (("--algo", "dqn", "--timesteps", "10", "--out", "r"), "unknown algorithm 'dqn'"),
+        (("--algo", "sac", "--timesteps", "ten", "--out", "r"), "invalid int value"),
+        (("--algo", "sac", "--timesteps", "10", "--out", "r", "--resume"), "no run to continue"),
+        (("--algo", "sac", "--timesteps", "10"), "required"),
+    ],
+)
+def test_train_cli_bad_input_is_one_line(tmp_path, args, needle):
+    res = subprocess.run([sys.executable, str(ROOT / "train.py"), *args], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert res.returncode != 0 and "Traceback" not in res.stderr
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0], res.stderr
