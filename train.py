@@ -29,11 +29,22 @@ def main(argv: list[str] | None = None) -> int:
     from agents.training import TrainArgs, train
 
     try:
-        out = train(TrainArgs(args.algo, args.timesteps, args.seed, args.out, args.resume,
-                              args.config, not args.no_progress))  # fmt: skip
+        out = train(
+            TrainArgs(
+                args.algo,
+                args.timesteps,
+                args.seed,
+                args.out,
+                args.resume,
+                args.config,
+                not args.no_progress,
+            )
+        )
     except KeyboardInterrupt:
-        print("interrupted: checkpoints written so far are kept; continue with --resume",
-              file=sys.stderr)  # fmt: skip
+        print(
+            "interrupted: checkpoints written so far are kept; continue with --resume",
+            file=sys.stderr,
+        )
         return 130
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -6,9 +6,10 @@ tension allocator is
 
     u = u_MSMC + s a,    s = ``residual_scale`` (default 20 N per unit action).
 
-The agent observes the environment's 22 observations plus u_MSMC / 100 N and the
-observer's estimate d̂ / 100 N (28 in all). Its network's last layer starts at zero, so
-an untrained agent outputs a = 0 and *is* MSMC, step for step.
+The agent observes the environment's 22 observations, with the tracking error in cm and
+its rate in 0.1 m/s (clipped to ±10) because under MSMC they are millimetres, plus
+u_MSMC / 100 N and the observer's estimate d̂ / 100 N (28 in all). Its network's last
+layer starts at zero, so an untrained agent outputs a = 0 and *is* MSMC, step for step.
 
 :class:`ResidualCore` is that arithmetic, shared by the training environment
 (:class:`ResidualVecEnv`, a Stable-Baselines3 ``VecEnv`` over the native vector env) and
@@ -32,6 +33,7 @@ from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from baselines import make_policy
+from cable_env import layout as L
 from cable_env.env import observation_space
 from cable_env.params import PlantParams, TaskParams
 from cable_env.vector_env import CableRobotVectorEnv
@@ -48,12 +50,16 @@ __all__ = [
 
 RESIDUAL_SCALE = 20.0  # N of force per unit of residual action
 FORCE_SCALE = 0.01  # 1/N: u_MSMC and d̂ enter the observation in units of 100 N
-EXTRA_LIMIT = 10.0  # bound of the two extra observation groups (×100 N)
+ERROR_GAIN = 100.0  # 1/m: the agent sees the tracking error in cm
+RATE_GAIN = 10.0  # s/m: and its rate in units of 0.1 m/s
+EXTRA_LIMIT = 10.0  # bound of the rescaled and the extra observation groups
+AGENT_OBS_SIZE = L.OBS_SIZE + 6
 
 
 def residual_observation_space() -> spaces.Box:
-    base = observation_space()
-    high = np.concatenate([base.high, np.full(6, EXTRA_LIMIT, dtype=np.float32)])
+    high = observation_space().high.copy()
+    high[L.OBS_ERR : L.OBS_ERR_RATE + 3] = EXTRA_LIMIT
+    high = np.concatenate([high, np.full(6, EXTRA_LIMIT, dtype=np.float32)])
     return spaces.Box(-high, high, dtype=np.float32)
 
 
@@ -92,8 +98,19 @@ class ResidualCore:
 
     @staticmethod
     def _augment(obs: np.ndarray, force: np.ndarray, d_hat: np.ndarray) -> np.ndarray:
-        extra = np.clip(np.hstack([force, d_hat]) * FORCE_SCALE, -EXTRA_LIMIT, EXTRA_LIMIT)
-        return np.hstack([obs, extra]).astype(np.float32)
+        aug = np.empty((len(obs), AGENT_OBS_SIZE), dtype=np.float32)
+        aug[:, : L.OBS_SIZE] = obs
+        # Under MSMC the tracking error is millimetres: magnify it so the network sees it.
+        aug[:, L.OBS_ERR : L.OBS_ERR + 3] = np.clip(
+            obs[:, L.OBS_ERR : L.OBS_ERR + 3] * ERROR_GAIN, -EXTRA_LIMIT, EXTRA_LIMIT
+        )
+        aug[:, L.OBS_ERR_RATE : L.OBS_ERR_RATE + 3] = np.clip(
+            obs[:, L.OBS_ERR_RATE : L.OBS_ERR_RATE + 3] * RATE_GAIN, -EXTRA_LIMIT, EXTRA_LIMIT
+        )
+        aug[:, L.OBS_SIZE :] = np.clip(
+            np.hstack([force, d_hat]) * FORCE_SCALE, -EXTRA_LIMIT, EXTRA_LIMIT
+        )
+        return aug
 
     def act(self, residual: np.ndarray) -> np.ndarray:
         """Tension actions (N, 4) for residuals (N, 3) on the last observed step."""
@@ -128,8 +145,9 @@ class ResidualVecEnv(VecEnv):
         from cable_env.scenarios import scenario_names
 
         spec = scenario_names("train") if scenario == "train" else scenario
-        self.venv = CableRobotVectorEnv(num_envs, scenario=spec, task=task,
-                                        autoreset_mode=AutoresetMode.SAME_STEP)  # fmt: skip
+        self.venv = CableRobotVectorEnv(
+            num_envs, scenario=spec, task=task, autoreset_mode=AutoresetMode.SAME_STEP
+        )
         self.core = ResidualCore(self.venv.nominal_params, self.venv.dt, residual_scale)
         self.render_mode = None
         self.env_time = 0.0  # seconds in step_wait: simulation, MSMC and allocation
@@ -215,8 +233,9 @@ class ResidualPolicy:
 
     privileged = False
 
-    def __init__(self, model: Any, params: PlantParams, dt: float, scale: float,
-                 name: str = "residual") -> None:  # fmt: skip
+    def __init__(
+        self, model: Any, params: PlantParams, dt: float, scale: float, name: str = "residual"
+    ) -> None:
         self.model = model
         self.core = ResidualCore(params, dt, scale)
         self.name = name

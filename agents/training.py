@@ -49,10 +49,19 @@ __all__ = ["TrainArgs", "load_config", "train"]
 
 # Keys of a config file that are ours; everything under "hyperparameters" goes to SB3.
 CONFIG_KEYS = {
-    "algo", "n_envs", "residual_scale", "task", "hyperparameters", "policy_kwargs",
-    "initial_log_std", "eval_freq", "eval_seeds", "eval_scenarios", "checkpoint_freq",
+    "algo",
+    "n_envs",
+    "residual_scale",
+    "task",
+    "hyperparameters",
+    "policy_kwargs",
+    "initial_log_std",
+    "eval_freq",
+    "eval_seeds",
+    "eval_scenarios",
+    "checkpoint_freq",
     "torch_threads",
-}  # fmt: skip
+}
 
 
 @dataclass
@@ -177,9 +186,16 @@ def train(args: TrainArgs) -> Path:
         if args.algo == "td3" and "action_noise_std" in hyper:
             std = float(hyper.pop("action_noise_std"))
             hyper["action_noise"] = NormalActionNoise(np.zeros(3), std * np.ones(3))
-        model = cls("MlpPolicy", venv, seed=args.seed, device="cpu", verbose=0,
-                    tensorboard_log=str(out / "tb"), policy_kwargs=cfg.get("policy_kwargs"),
-                    **hyper)  # fmt: skip
+        model = cls(
+            "MlpPolicy",
+            venv,
+            seed=args.seed,
+            device="cpu",
+            verbose=0,
+            tensorboard_log=str(out / "tb"),
+            policy_kwargs=cfg.get("policy_kwargs"),
+            **hyper,
+        )
         zero_last_layer(model, cfg["initial_log_std"])
         model.residual_config = {"residual_scale": cfg["residual_scale"], "base": "msmc"}
     params, dt = env.venv.nominal_params, env.venv.dt
@@ -200,8 +216,14 @@ def train(args: TrainArgs) -> Path:
             if args.progress:
                 from tqdm import tqdm
 
-                self.bar = tqdm(total=args.timesteps, initial=model.num_timesteps, unit="step",
-                                desc=f"{args.algo}", file=sys.stderr, disable=None)  # fmt: skip
+                self.bar = tqdm(
+                    total=args.timesteps,
+                    initial=model.num_timesteps,
+                    unit="step",
+                    desc=f"{args.algo}",
+                    file=sys.stderr,
+                    disable=None,
+                )
 
         def _on_step(self) -> bool:
             n = self.model.num_timesteps
@@ -236,8 +258,12 @@ def train(args: TrainArgs) -> Path:
     remaining = args.timesteps - model.num_timesteps
     t0 = time.perf_counter()
     if remaining > 0:
-        model.learn(total_timesteps=remaining, callback=callback,
-                    reset_num_timesteps=not args.resume, tb_log_name="run")  # fmt: skip
+        model.learn(
+            total_timesteps=remaining,
+            callback=callback,
+            reset_num_timesteps=not args.resume,
+            tb_log_name="run",
+        )
     wall = time.perf_counter() - t0
     callback._checkpoint(model.num_timesteps)
     model.save(out / "model.zip")

@@ -65,6 +65,9 @@ def build_parser(description: str) -> argparse.ArgumentParser:
         "--leaderboard", action="store_true", help="every registered policy on the test split"
     )
     p.add_argument(
+        "--policies", nargs="+", metavar="NAME", help="with --leaderboard: only these policies"
+    )
+    p.add_argument(
         "--out",
         metavar="DIR",
         default="leaderboard",
@@ -174,6 +177,11 @@ def _run(args, make_policy: PolicyFactory, names: list[str]) -> int:
 def _leaderboard(args, make_policy: PolicyFactory, names: list[str], seeds: list[int]) -> int:
     scenarios = _scenarios(args, default_split="test")
     entries = [n for n in names if n != "residual" or args.model]
+    if args.policies:
+        unknown = [n for n in args.policies if n not in names]
+        if unknown:
+            raise ValueError(f"unknown policy {unknown[0]!r}; available: {', '.join(names)}")
+        entries = list(dict.fromkeys(args.policies))
     t0 = time.perf_counter()
     results = {}
     with _progress(len(entries) * len(scenarios), "leaderboard") as bar:

@@ -133,6 +133,9 @@ def leaderboard_rows(results: Mapping[str, Mapping[str, Any]]) -> list[dict[str,
         row["per_scenario_rmse_m"] = {
             s: e["metrics"]["rmse_m"]["mean"] for s, e in res["scenarios"].items()
         }
+        row["per_scenario_tv_n_per_s"] = {
+            s: e["metrics"]["tension_tv_n_per_s"]["mean"] for s, e in res["scenarios"].items()
+        }
         rows.append(row)
     rows.sort(key=lambda r: (r["rmse_m"], r["tension_tv_n_per_s"]))
     for rank, row in enumerate(rows, start=1):
@@ -143,9 +146,10 @@ def leaderboard_rows(results: Mapping[str, Mapping[str, Any]]) -> list[dict[str,
 def _markdown(rows: list[dict[str, Any]], meta: Mapping[str, Any], episodes: int) -> str:
     out = io.StringIO()
     seeds = " ".join(str(s) for s in meta["seeds"])
+    names = ", ".join(meta.get("scenarios", []))
     out.write(
-        f"Test split, seeds {seeds}, {episodes} episodes per policy; "
-        f"git {meta['git_sha'][:10]}.\n\n"
+        f"Scenarios: {names}. Seeds {seeds}, {episodes} episodes per policy, "
+        f"{meta.get('preset', 'tuned')} gains; git {meta['git_sha'][:10]}.\n\n"
     )
     out.write(
         "| rank | policy | RMSE [mm] (95 % CI) | max err [mm] | TV [N/s] | HF >5 Hz "
@@ -166,6 +170,12 @@ def _markdown(rows: list[dict[str, Any]], meta: Mapping[str, Any], episodes: int
     out.write("|---|" + "---:|" * len(rows) + "\n")
     for s in scenarios:
         cells = " | ".join(f"{1000 * r['per_scenario_rmse_m'][s]:.1f}" for r in rows)
+        out.write(f"| {s} | {cells} |\n")
+    out.write("\nTension total variation [N/s] per test scenario:\n\n")
+    out.write("| scenario | " + " | ".join(r["policy"] for r in rows) + " |\n")
+    out.write("|---|" + "---:|" * len(rows) + "\n")
+    for s in scenarios:
+        cells = " | ".join(f"{r['per_scenario_tv_n_per_s'][s]:.0f}" for r in rows)
         out.write(f"| {s} | {cells} |\n")
     return out.getvalue()
 

@@ -171,7 +171,10 @@ class RandomGustScenarios:
 
     name: str = "random-gusts"
     split: str = "train"
-    description: str = "Randomised base wind, heading, gusts, ramp and random component."
+    description: str = (
+        "Randomised base wind, heading, gusts, ramp and random component, payload mass "
+        "and winch lag."
+    )
     duration: float = 20.0  # s
     trajectory: Trajectory = field(default_factory=Circle)
     base_range: tuple[float, float] = (2.0, 6.0)  # m/s

@@ -90,8 +90,15 @@ def test_smoke_training_save_load_and_resume(tmp_path, algo):
     out = tmp_path / "run"
     cfg = tiny_config(tmp_path, algo)
     train(TrainArgs(algo, 300, 0, out, config=cfg, progress=False))
-    for name in ("model.zip", "best_model.zip", "config.yaml", "args.json", "command.txt",
-                 "profile.json", "best.json"):  # fmt: skip
+    for name in (
+        "model.zip",
+        "best_model.zip",
+        "config.yaml",
+        "args.json",
+        "command.txt",
+        "profile.json",
+        "best.json",
+    ):
         assert (out / name).is_file(), name
     assert any((out / "tb").rglob("events.out.tfevents.*"))
     assert (out / "checkpoints" / "ckpt_300_steps.zip").is_file() or any(
@@ -139,8 +146,13 @@ def test_train_refuses_to_overwrite_and_checks_configs(tmp_path):
     ],
 )
 def test_train_cli_bad_input_is_one_line(tmp_path, args, needle):
-    res = subprocess.run([sys.executable, str(ROOT / "train.py"), *args], cwd=tmp_path,
-                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "train.py"), *args],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert res.returncode != 0 and "Traceback" not in res.stderr
     lines = [line for line in res.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0], res.stderr

@@ -17,8 +17,9 @@ EVALUATE = ROOT / "evaluate.py"
 
 
 def run(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(EVALUATE), *args], cwd=cwd, capture_output=True,
-                          text=True, timeout=600)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, str(EVALUATE), *args], cwd=cwd, capture_output=True, text=True, timeout=600
+    )
 
 
 def test_default_run_prints_the_msmc_table(tmp_path):
@@ -42,10 +43,24 @@ def test_json_layout_and_same_seeds_same_numbers(tmp_path):
     assert set(a["scenarios"]) == {"paper", "crosswind"}
     entry = a["scenarios"]["paper"]
     assert entry["episodes"] == 2 and entry["seeds"] == [0, 1]
-    for metric in ("rmse_m", "rmse_x_m", "max_error_m", "iae_m_s", "itae_m_s2", "vel_rmse_m_s",
-                   "settling_time_s", "tension_tv_n_per_s", "tension_hf_fraction",
-                   "tension_min_n", "tension_max_n", "saturation_fraction",
-                   "infeasible_fraction", "cable_energy_j", "failure_rate", "return"):  # fmt: skip
+    for metric in (
+        "rmse_m",
+        "rmse_x_m",
+        "max_error_m",
+        "iae_m_s",
+        "itae_m_s2",
+        "vel_rmse_m_s",
+        "settling_time_s",
+        "tension_tv_n_per_s",
+        "tension_hf_fraction",
+        "tension_min_n",
+        "tension_max_n",
+        "saturation_fraction",
+        "infeasible_fraction",
+        "cable_energy_j",
+        "failure_rate",
+        "return",
+    ):
         assert set(entry["metrics"][metric]) == {"mean", "std", "ci95"}
         assert set(a["overall"][metric]) == {"mean", "std", "ci95"}
     meta = a["meta"]
@@ -63,14 +78,32 @@ def test_scenario_file_and_plots(tmp_path):
     assert res.returncode == 0, res.stderr
     assert "gusty" in res.stdout
     names = sorted(p.name for p in (tmp_path / "figs").iterdir())
-    assert names == sorted(f"{k}_gusty.png" for k in ("wind", "tracking_position",
-                           "tracking_velocity", "tensions", "path3d"))  # fmt: skip
+    assert names == sorted(
+        f"{k}_gusty.png"
+        for k in ("wind", "tracking_position", "tracking_velocity", "tensions", "path3d")
+    )
     assert all((tmp_path / "figs" / n).stat().st_size > 10_000 for n in names)
 
 
 def test_leaderboard_writes_three_files(tmp_path):
     res = run("--leaderboard", "--scenario", "paper", "--seeds", "0", "--out", "lb", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
+    subset = run(
+        "--leaderboard",
+        "--scenario",
+        "eog",
+        "--seeds",
+        "0",
+        "--policies",
+        "pd",
+        "smc",
+        "--out",
+        "lb2",
+        cwd=tmp_path,
+    )
+    assert subset.returncode == 0, subset.stderr
+    doc2 = json.loads((tmp_path / "lb2" / "leaderboard.json").read_text())
+    assert {r["policy"] for r in doc2["ranking"]} == {"pd", "smc"}
     md = (tmp_path / "lb" / "leaderboard.md").read_text()
     csv = (tmp_path / "lb" / "leaderboard.csv").read_text().splitlines()
     doc = json.loads((tmp_path / "lb" / "leaderboard.json").read_text())
@@ -110,13 +143,18 @@ def test_bad_input_is_one_line_and_no_traceback(tmp_path, args, needle):
 def test_interrupted_leaderboard_leaves_earlier_files_intact(tmp_path):
     out = tmp_path / "lb"
     out.mkdir()
-    old = {name: f"old {name}\n" for name in ("leaderboard.md", "leaderboard.csv",
-                                              "leaderboard.json")}  # fmt: skip
+    old = {
+        name: f"old {name}\n" for name in ("leaderboard.md", "leaderboard.csv", "leaderboard.json")
+    }
     for name, text in old.items():
         (out / name).write_text(text)
-    proc = subprocess.Popen([sys.executable, str(EVALUATE), "--leaderboard", "--out", "lb"],
-                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, str(EVALUATE), "--leaderboard", "--out", "lb"],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     time.sleep(4.0)  # well inside the run, which takes tens of seconds
     os.kill(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=120)

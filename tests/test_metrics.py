@@ -77,8 +77,15 @@ def test_bounds_saturation_feasibility_and_energy():
     rates = np.tile([0.1, -0.1, 0.2, 0.0], (K, 1))
     infeasible = np.zeros(K, dtype=bool)
     infeasible[: K // 4] = True
-    m = episode_metrics(trace(tensions_cmd=cmd, tensions=applied, length_rates=rates,
-                              infeasible=infeasible, failed=True))  # fmt: skip
+    m = episode_metrics(
+        trace(
+            tensions_cmd=cmd,
+            tensions=applied,
+            length_rates=rates,
+            infeasible=infeasible,
+            failed=True,
+        )
+    )
     assert m["saturation_fraction"] == pytest.approx((K + K / 2) / (4 * K))
     assert m["infeasible_fraction"] == pytest.approx(0.25)
     assert (m["tension_min_n"], m["tension_max_n"]) == (5.0, 249.0)

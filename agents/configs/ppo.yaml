@@ -18,7 +18,7 @@ hyperparameters:         # passed to stable_baselines3.PPO
   gae_lambda: 0.95
   clip_range: 0.2
   ent_coef: 0.0
-eval_freq: 50000
+eval_freq: 200000
 eval_seeds: [10000, 10001]
-checkpoint_freq: 100000
+checkpoint_freq: 200000
 torch_threads: 2

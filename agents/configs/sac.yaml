@@ -19,7 +19,7 @@ hyperparameters:         # passed to stable_baselines3.SAC
   train_freq: 1
   gradient_steps: 2
   ent_coef: auto_0.01
-eval_freq: 50000         # validate on held-out train seeds every this many steps
+eval_freq: 200000         # validate on held-out train seeds every this many steps
 eval_seeds: [10000, 10001]
-checkpoint_freq: 100000
+checkpoint_freq: 200000
 torch_threads: 2

@@ -19,7 +19,7 @@ hyperparameters:         # passed to stable_baselines3.TD3
   gradient_steps: 2
   policy_delay: 2
   action_noise_std: 0.1  # Gaussian exploration noise, in action units
-eval_freq: 50000
+eval_freq: 200000
 eval_seeds: [10000, 10001]
-checkpoint_freq: 100000
+checkpoint_freq: 200000
 torch_threads: 2
