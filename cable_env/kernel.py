@@ -106,15 +106,23 @@ def _failure(s, p, err, max_error):
 
 
 @njit(cache=True, inline="always")
+def _segments(r):
+    """(state, plant, wind, episode, work, counters, shared) views of robot row ``r``."""
+    return (
+        r[L.R_STATE : L.R_PLANT],
+        r[L.R_PLANT : L.R_WIND],
+        r[L.R_WIND : L.R_EPISODE],
+        r[L.R_EPISODE : L.R_WORK],
+        r[L.R_WORK : L.R_COUNT],
+        r[L.R_COUNT : L.R_SHARED],
+        r[L.R_SHARED :],
+    )
+
+
+@njit(cache=True, inline="always")
 def _prepare(i, lane, rows, noise, action, out, a, x0):
     """Command, turbulence and wind samples of robot ``i``, loaded into ``lane`` of ``a``."""
-    r = rows[i]
-    shared = r[L.R_SHARED :]
-    count = r[L.R_COUNT : L.R_SHARED]
-    s = r[L.R_STATE : L.R_PLANT]
-    p = r[L.R_PLANT : L.R_WIND]
-    w = r[L.R_WIND : L.R_EPISODE]
-    work = r[L.R_WORK :]
+    s, p, w, _, work, count, shared = _segments(rows[i])
     o = out[i]
     dt = shared[L.K_DT]
     nsub = int(shared[L.K_SUBSTEPS])
@@ -171,13 +179,8 @@ def _prepare(i, lane, rows, noise, action, out, a, x0):
 @njit(cache=True, inline="always")
 def _finish(i, row, rows, noise, obs, out):
     """Everything after the integration: outputs, reward and termination of robot ``i``."""
-    r = rows[i]
-    shared = r[L.R_SHARED :]
-    count = r[L.R_COUNT : L.R_SHARED]
-    s = r[L.R_STATE : L.R_PLANT]
-    p = r[L.R_PLANT : L.R_WIND]
-    e = r[L.R_EPISODE : L.R_WORK]
-    turb1 = r[L.R_WORK + L.WORK_TURB : L.R_WORK + L.WORK_TURB + 3]
+    s, p, _, e, work, count, shared = _segments(rows[i])
+    turb1 = work[L.WORK_TURB : L.WORK_TURB + 3]
     o, ob = out[i], obs[i]
     for j in range(3):
         s[L.S_TURB + j] = turb1[j]
@@ -280,11 +283,7 @@ def reset_one(i, rows, noise, obs, out):
     The winches start at the tensions that balance gravity, the reference acceleration and
     the wind at t = 0 for the true plant, so the episode starts without a tension jump.
     """
-    r = rows[i]
-    s = r[L.R_STATE : L.R_PLANT]
-    p = r[L.R_PLANT : L.R_WIND]
-    w = r[L.R_WIND : L.R_EPISODE]
-    e = r[L.R_EPISODE : L.R_WORK]
+    s, p, w, e, work, count, _ = _segments(rows[i])
     o, ob = out[i], obs[i]
     ref = reference_one(int(e[L.E_TRAJ_KIND]), e[L.E_TRAJ :], 0.0)
     turb = s[L.S_TURB : L.S_TURB + 3]
@@ -305,13 +304,13 @@ def reset_one(i, rows, noise, obs, out):
         p[L.P_TMIN],
         p[L.P_TMAX],
         tension,
-        r[L.R_WORK :],
+        work,
     )
     for c in range(4):
         s[L.S_PREV_CMD + c] = tension[c]
         o[L.O_TCMD + c] = tension[c]
-    r[L.R_COUNT + L.I_STEP] = 0.0
-    r[L.R_COUNT + L.I_ROW] = 1.0  # row 0 is this observation's noise; steps use rows 1, 2, …
+    count[L.I_STEP] = 0.0
+    count[L.I_ROW] = 1.0  # row 0 is this observation's noise; steps use rows 1, 2, …
     observe_one(s, e, noise[i, 0], ref, ob, o)
     ex = ref[0] - s[L.S_Q]
     ey = ref[1] - s[L.S_Q + 1]

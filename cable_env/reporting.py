@@ -164,19 +164,16 @@ def _markdown(rows: list[dict[str, Any]], meta: Mapping[str, Any], episodes: int
             f"| {r['tension_hf_fraction']:.3f} | {r['infeasible_fraction']:.3f} "
             f"| {r['failure_rate']:.2f} | {r['cable_energy_j'] / 1000:.2f} |\n"
         )
-    scenarios = list(rows[0]["per_scenario_rmse_m"]) if rows else []
-    out.write("\nRMSE [mm] per test scenario:\n\n")
-    out.write("| scenario | " + " | ".join(r["policy"] for r in rows) + " |\n")
-    out.write("|---|" + "---:|" * len(rows) + "\n")
-    for s in scenarios:
-        cells = " | ".join(f"{1000 * r['per_scenario_rmse_m'][s]:.1f}" for r in rows)
-        out.write(f"| {s} | {cells} |\n")
-    out.write("\nTension total variation [N/s] per test scenario:\n\n")
-    out.write("| scenario | " + " | ".join(r["policy"] for r in rows) + " |\n")
-    out.write("|---|" + "---:|" * len(rows) + "\n")
-    for s in scenarios:
-        cells = " | ".join(f"{r['per_scenario_tv_n_per_s'][s]:.0f}" for r in rows)
-        out.write(f"| {s} | {cells} |\n")
+    for title, key, scale, digits in (
+        ("RMSE [mm]", "per_scenario_rmse_m", 1000.0, 1),
+        ("Tension total variation [N/s]", "per_scenario_tv_n_per_s", 1.0, 0),
+    ):
+        out.write(f"\n{title} per scenario:\n\n")
+        out.write("| scenario | " + " | ".join(r["policy"] for r in rows) + " |\n")
+        out.write("|---|" + "---:|" * len(rows) + "\n")
+        for s in rows[0][key] if rows else []:
+            cells = " | ".join(f"{scale * r[key][s]:.{digits}f}" for r in rows)
+            out.write(f"| {s} | {cells} |\n")
     return out.getvalue()
 
 

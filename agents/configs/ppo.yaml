@@ -1,6 +1,6 @@
 # Residual PPO on top of MSMC (force-space residual, see sac.yaml).
 algo: ppo
-n_envs: 16
+n_envs: 64               # more robots per step: the env cost per transition falls
 residual_scale: 20.0
 task:
   error_scale: 0.01
@@ -11,7 +11,7 @@ policy_kwargs:
   log_std_init: -1.5
 hyperparameters:         # passed to stable_baselines3.PPO
   learning_rate: 0.0003
-  n_steps: 256           # per env: 4096 steps per update
+  n_steps: 64            # per env: 4096 steps per update
   batch_size: 512
   n_epochs: 5
   gamma: 0.98
