@@ -169,10 +169,12 @@ def train(args: TrainArgs) -> Path:
         f.write(command + "\n")
 
     torch.set_num_threads(int(cfg["torch_threads"]))
-    set_random_seed(args.seed)
+    # A resumed run continues with fresh episodes and noise, not a replay of its start.
+    seed = args.seed + (latest[1] if args.resume else 0)
+    set_random_seed(seed)
     task = TaskParams(**cfg.get("task", {}))
     env = ResidualVecEnv(int(cfg["n_envs"]), "train", cfg["residual_scale"], task)
-    env.seed(args.seed)
+    env.seed(seed)
     venv = VecMonitor(env)
     cls = algorithm_class(args.algo)
     if args.resume:

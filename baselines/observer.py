@@ -7,8 +7,15 @@ measured (applied) tensions. With L = c I and p(q̇) = c m q̇ (so ∂p/∂q̇ =
 
 which gives d̂̇ = c (d − d̂): a first-order lag of bandwidth c on the true disturbance.
 A constant d is tracked to 95 % in 3/c seconds; a ramp of slope r lags by r/c. Measured
-velocity noise reaches d̂ with gain c m. Discretised exactly for inputs held over dt
-(zero-order hold): z⁺ = e^(−c dt) z + (1 − e^(−c dt)) (G − τ − c m q̇).
+velocity noise reaches d̂ with gain c m.
+
+Discrete time: z is advanced exactly for inputs held over dt (zero-order hold),
+z⁺ = a z + (1 − a)(G − τ − c' m q̇) with a = e^(−c dt), and read out as d̂ = z + c' m q̇
+with c' = (1 − a)/dt (→ c as dt → 0). With c' in place of c this is exactly
+d̂⁺ = a d̂ + (1 − a)(G − τ + m Δq̇/dt): a first-order filter of the disturbance averaged
+over the step, unbiased when the payload accelerates. (Holding p = c m q̇ over the step
+instead leaves a bias of (c dt/(1 − a) − 1) m q̈, 7.7 % of the inertial force at
+c = 15 rad/s and dt = 10 ms.)
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ class DisturbanceObserver:
         self.params = params
         self.bandwidth = bandwidth  # c, rad/s
         self.decay = math.exp(-bandwidth * dt)
+        self.p_gain = (1.0 - self.decay) / dt  # c', 1/s: the discrete-time gain of p(q̇)
         self.gravity = np.array([0.0, 0.0, params.mass * params.gravity])
         self.z = np.zeros((0, 3))
 
@@ -40,11 +48,11 @@ class DisturbanceObserver:
 
     def restart(self, mask: np.ndarray, velocity: np.ndarray) -> None:
         """Start robots in ``mask`` from d̂ = 0 (the observer knows nothing yet)."""
-        self.z[mask] = -self.bandwidth * self.params.mass * velocity[mask]
+        self.z[mask] = -self.p_gain * self.params.mass * velocity[mask]
 
     def estimate(self, velocity: np.ndarray) -> np.ndarray:
-        """d̂ = z + c m q̇ at the current step, (N, 3) N."""
-        return self.z + self.bandwidth * self.params.mass * velocity
+        """d̂ = z + c' m q̇ at the current step, (N, 3) N."""
+        return self.z + self.p_gain * self.params.mass * velocity
 
     def cable_force(self, position: np.ndarray, tensions: np.ndarray) -> np.ndarray:
         """τ = W(q) T from measured position and tensions, (N, 3) N."""
@@ -54,5 +62,5 @@ class DisturbanceObserver:
     def update(self, position: np.ndarray, velocity: np.ndarray, tensions: np.ndarray) -> None:
         """Advance z over one step with this step's measurements held (exact ZOH)."""
         tau = self.cable_force(position, tensions)
-        target = self.gravity - tau - self.bandwidth * self.params.mass * velocity
+        target = self.gravity - tau - self.p_gain * self.params.mass * velocity
         self.z = self.decay * self.z + (1.0 - self.decay) * target

@@ -113,6 +113,7 @@ def _evaluate_policy(name, scenarios, seeds, make_policy, model, preset, bar=Non
     every: list[dict] = []
     for spec in scenarios:
         policy = make_policy(name, spec.nominal, spec.plant.dt, model=model, preset=preset)
+        result["privileged"] = bool(getattr(policy, "privileged", False))
         part = evaluate(policy, [spec], seeds)
         result["scenarios"].update(part["scenarios"])
         every.extend(part["per_episode"])

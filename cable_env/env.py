@@ -111,7 +111,7 @@ class CableRobotEnv(gym.Env):
 
     ## Info
 
-    ``q``, ``qd`` (true state), ``q_ref``, ``qd_ref``, ``qdd_ref``, ``tensions``
+    ``q``, ``qd`` (true state), ``q_ref``, ``qd_ref``, ``tensions``
     (applied, N), ``tensions_cmd`` (N), ``wind_velocity`` (m/s), ``wind_force`` (N),
     ``wind_speed`` (V(t), m/s), ``feasible`` (wrench allocation met the force within
     bounds; always True in tension mode), ``wrench_error`` (N), ``error_m`` (‖q − q_d‖),

@@ -141,6 +141,7 @@ def rollout(
             failed=bool(failed[i]),
             tension_min=p.tension_min,
             tension_max=p.tension_max,
+            total_steps=envs.scenarios[i].steps,
         )
         traces.append(trace)
         metrics.append(episode_metrics(trace))

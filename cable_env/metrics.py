@@ -1,8 +1,12 @@
 """Per-episode metrics of a tracking run and their aggregation over seeds (§9).
 
 Every function takes time series with the step axis first. The position error is
-e_k = q_ref,k − q_k at the end of control step k (k = 1 … K, t_k = k dt); the episode
-length K is the number of steps actually taken (fewer when it terminated early).
+e_k = q_ref,k − q_k at the end of control step k (k = 1 … K, t_k = k dt).
+
+An episode that fails (terminates early) is scored over the scenario's whole length:
+its last position and velocity errors are held for the steps it did not live, so failing
+early costs more than failing late and never less than tracking badly to the end. The
+tension, feasibility and energy metrics cover the steps actually taken.
 """
 
 from __future__ import annotations
@@ -64,6 +68,7 @@ class EpisodeTrace:
     failed: bool
     tension_min: float  # the plant's bounds, N
     tension_max: float
+    total_steps: int = 0  # the scenario's length in steps (0: the steps taken)
 
 
 def settling_time(err_norm: np.ndarray, dt: float, band: float = SETTLING_BAND_M) -> float:
@@ -87,26 +92,35 @@ def high_frequency_fraction(signal: np.ndarray, dt: float, cutoff: float = HF_CU
     return float(power[freqs > cutoff].sum() / total)
 
 
+def _held(x: np.ndarray, length: int) -> np.ndarray:
+    """``x`` extended to ``length`` steps by repeating its last row."""
+    if length <= len(x):
+        return x
+    return np.concatenate([x, np.repeat(x[-1:], length - len(x), axis=0)])
+
+
 def episode_metrics(tr: EpisodeTrace) -> dict[str, float]:
     """All metrics of :data:`METRICS` for one episode."""
-    k = len(tr.error)
     dt = tr.dt
-    t = dt * np.arange(1, k + 1)
-    norm = np.linalg.norm(tr.error, axis=1)
-    duration = k * dt
+    duration = len(tr.error) * dt  # lived
+    scored = max(tr.total_steps, len(tr.error)) if tr.failed else len(tr.error)
+    error = _held(tr.error, scored)
+    velocity_error = _held(tr.velocity_error, scored)
+    t = dt * np.arange(1, scored + 1)
+    norm = np.linalg.norm(error, axis=1)
     cmd = np.vstack([tr.previous_cmd[None], tr.tensions_cmd])
     at_bound = (tr.tensions_cmd <= tr.tension_min + SATURATION_TOL_N) | (
         tr.tensions_cmd >= tr.tension_max - SATURATION_TOL_N
     )
     return {
         "rmse_m": float(np.sqrt(np.mean(norm**2))),
-        "rmse_x_m": float(np.sqrt(np.mean(tr.error[:, 0] ** 2))),
-        "rmse_y_m": float(np.sqrt(np.mean(tr.error[:, 1] ** 2))),
-        "rmse_z_m": float(np.sqrt(np.mean(tr.error[:, 2] ** 2))),
+        "rmse_x_m": float(np.sqrt(np.mean(error[:, 0] ** 2))),
+        "rmse_y_m": float(np.sqrt(np.mean(error[:, 1] ** 2))),
+        "rmse_z_m": float(np.sqrt(np.mean(error[:, 2] ** 2))),
         "max_error_m": float(norm.max()),
         "iae_m_s": float(norm.sum() * dt),
         "itae_m_s2": float((t * norm).sum() * dt),
-        "vel_rmse_m_s": float(np.sqrt(np.mean(np.sum(tr.velocity_error**2, axis=1)))),
+        "vel_rmse_m_s": float(np.sqrt(np.mean(np.sum(velocity_error**2, axis=1)))),
         "settling_time_s": settling_time(norm, dt),
         "tension_tv_n_per_s": float(np.abs(np.diff(cmd, axis=0)).sum() / duration),
         "tension_hf_fraction": high_frequency_fraction(tr.tensions_cmd, dt),

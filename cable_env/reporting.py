@@ -126,7 +126,7 @@ def leaderboard_rows(results: Mapping[str, Mapping[str, Any]]) -> list[dict[str,
     rows = []
     for policy, res in results.items():
         overall = res["overall"]
-        row = {"policy": policy}
+        row = {"policy": policy, "privileged": bool(res.get("privileged", False))}
         for m in METRICS:
             row[m] = overall[m]["mean"]
         row["rmse_ci95"] = overall["rmse_m"]["ci95"]
@@ -159,10 +159,15 @@ def _markdown(rows: list[dict[str, Any]], meta: Mapping[str, Any], episodes: int
     for r in rows:
         lo, hi = r["rmse_ci95"]
         out.write(
-            f"| {r['rank']} | {r['policy']} | {1000 * r['rmse_m']:.1f} ({1000 * lo:.1f}–"
+            f"| {r['rank']} | {r['policy']}{' †' if r['privileged'] else ''} "
+            f"| {1000 * r['rmse_m']:.1f} ({1000 * lo:.1f}–"
             f"{1000 * hi:.1f}) | {1000 * r['max_error_m']:.0f} | {r['tension_tv_n_per_s']:.0f} "
             f"| {r['tension_hf_fraction']:.3f} | {r['infeasible_fraction']:.3f} "
             f"| {r['failure_rate']:.2f} | {r['cable_energy_j'] / 1000:.2f} |\n"
+        )
+    if any(r["privileged"] for r in rows):
+        out.write(
+            "\n† privileged: reads the true wind force, an upper bound rather than a controller.\n"
         )
     for title, key, scale, digits in (
         ("RMSE [mm]", "per_scenario_rmse_m", 1000.0, 1),

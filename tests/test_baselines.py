@@ -58,6 +58,23 @@ def test_observer_ramp_lag_is_slope_over_bandwidth():
     assert np.all(np.abs(lag) <= np.abs(r) / c * (1 + c * DT))
 
 
+def test_observer_is_unbiased_on_an_accelerating_payload():
+    """No disturbance, constant acceleration: d̂ must settle at zero, not at a share of m a."""
+    obs = DisturbanceObserver(P, DT, bandwidth=15.0)
+    q = np.array([[10.0, 6.0, 5.0]])
+    w = cable_env.geometry.structure_matrix(q, P)[0]
+    acc = np.array([0.75, -0.5, 0.2])
+    tau = P.mass * acc + np.array([0.0, 0.0, P.weight])  # m q̈ = τ − G exactly: d = 0
+    tensions = np.linalg.lstsq(w, tau, rcond=None)[0][None]
+    obs.reset(1)
+    obs.restart(np.array([True]), np.zeros((1, 3)))
+    for k in range(200):
+        v = (k * DT * acc)[None]
+        est = obs.estimate(v)[0]
+        obs.update(q, v, tensions)
+    np.testing.assert_allclose(est, 0.0, atol=1e-9)
+
+
 def test_observer_tracks_the_true_wind_force_in_the_paper_scenario():
     env = gym.make("CableRobot-v0", scenario="paper")
     policy = make_policy("msmc", env)
