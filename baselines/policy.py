@@ -129,9 +129,10 @@ class ForceController:
 
         Advances the controller's state (observer, integrators, modes) by one step.
         """
-        if not np.isfinite(obs).all():
-            raise ValueError(f"{self.name}: observation contains NaN or inf")
-        o = decode_observation(obs)
+        try:
+            o = decode_observation(obs)  # checks shape and finiteness
+        except ValueError as exc:
+            raise ValueError(f"{self.name}: {exc}") from None
         n = len(obs)
         if n != self.num_envs:
             self.reset(n)

@@ -95,34 +95,12 @@ def test_bounds_saturation_feasibility_and_energy():
     assert m["failure_rate"] == 1.0
 
 
-def test_a_failed_episode_is_scored_over_the_whole_scenario():
-    lived = 100
-    err = np.tile([0.0, 0.0, 0.01], (lived, 1))
-    err[-1] = [0.0, 0.0, 2.0]  # blown away: the last error is held for the rest
-    m = episode_metrics(
+def failed_after(err: np.ndarray) -> dict[str, float]:
+    """Metrics of an episode that failed after len(err) steps of a K-step scenario."""
+    n = len(err)
+    return episode_metrics(
         trace(
             error=err,
-            velocity_error=np.zeros((lived, 3)),
-            tensions=np.full((lived, 4), 30.0),
-            tensions_cmd=np.full((lived, 4), 30.0),
-            length_rates=np.zeros((lived, 4)),
-            infeasible=np.zeros(lived, dtype=bool),
-            rewards=np.zeros(lived),
-            failed=True,
-            total_steps=K,
-        )
-    )
-    held = K - lived + 1
-    assert m["rmse_m"] == pytest.approx(np.sqrt(((lived - 1) * 0.01**2 + held * 4.0) / K))
-    assert m["iae_m_s"] == pytest.approx(((lived - 1) * 0.01 + held * 2.0) * DT)
-    assert m["settling_time_s"] == pytest.approx(K * DT)
-    assert m["tension_tv_n_per_s"] == 0.0 and m["failure_rate"] == 1.0
-    # Failing later, at the same error, costs less.
-    err_late = np.vstack([np.tile([0.0, 0.0, 0.01], (4 * lived, 1)), [[0.0, 0.0, 2.0]]])
-    n = len(err_late)
-    late = episode_metrics(
-        trace(
-            error=err_late,
             velocity_error=np.zeros((n, 3)),
             tensions=np.full((n, 4), 30.0),
             tensions_cmd=np.full((n, 4), 30.0),
@@ -133,7 +111,21 @@ def test_a_failed_episode_is_scored_over_the_whole_scenario():
             total_steps=K,
         )
     )
-    assert late["rmse_m"] < m["rmse_m"]
+
+
+def test_a_failed_episode_is_scored_over_the_whole_scenario():
+    lived = 100
+    err = np.tile([0.0, 0.0, 0.01], (lived, 1))
+    err[-1] = [0.0, 0.0, 2.0]  # blown away: the last error is held for the rest
+    m = failed_after(err)
+    held = K - lived + 1
+    assert m["rmse_m"] == pytest.approx(np.sqrt(((lived - 1) * 0.01**2 + held * 4.0) / K))
+    assert m["iae_m_s"] == pytest.approx(((lived - 1) * 0.01 + held * 2.0) * DT)
+    assert m["settling_time_s"] == pytest.approx(K * DT)
+    assert m["tension_tv_n_per_s"] == 0.0 and m["failure_rate"] == 1.0
+    # Failing later, at the same error, costs less.
+    err_late = np.vstack([np.tile([0.0, 0.0, 0.01], (4 * lived, 1)), [[0.0, 0.0, 2.0]]])
+    assert failed_after(err_late)["rmse_m"] < m["rmse_m"]
 
 
 def test_aggregate_gives_mean_std_and_a_deterministic_bootstrap_interval():
