@@ -12,7 +12,7 @@ import sys
 
 
 def main(argv: list[str] | None = None) -> int:
-    from cable_env.cli import build_parser, run_evaluate
+    from cable_env.bench.cli import build_parser, run_evaluate
 
     args = build_parser(__doc__.splitlines()[0]).parse_args(argv)
     from agents.registry import all_policy_names, make_any_policy

@@ -40,9 +40,9 @@ from agents.residual import (
     algorithm_class,
     zero_last_layer,
 )
-from cable_env.evaluation import rollout
+from cable_env.bench.evaluation import rollout
+from cable_env.bench.reporting import git_sha, write_atomic
 from cable_env.params import PlantParams, TaskParams
-from cable_env.reporting import git_sha, write_atomic
 from cable_env.scenarios import scenario_names
 
 __all__ = ["TrainArgs", "load_config", "train"]

@@ -12,6 +12,11 @@
 
 from gymnasium.envs.registration import register, registry
 
+from cable_env import _kernel_cache
+
+# Before any compiled module is imported: key their on-disk cache to all physics sources.
+_kernel_cache.install()
+
 from cable_env.allocation import Allocation, distribute_tensions, static_tensions
 from cable_env.observation import decode_observation
 from cable_env.params import PlantParams, SensorParams, TaskParams

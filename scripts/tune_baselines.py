@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from baselines import make_policy, policy_names
-from cable_env.evaluation import rollout
+from cable_env.bench.evaluation import rollout
 from cable_env.params import PlantParams
 from cable_env.scenarios import scenario_names
 

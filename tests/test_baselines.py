@@ -11,7 +11,7 @@ import pytest
 import cable_env
 from baselines import DisturbanceObserver, make_policy, policy_names, tuned_gains
 from baselines.registry import PAPER_GAINS
-from cable_env.evaluation import rollout
+from cable_env.bench.evaluation import rollout
 from cable_env.params import PlantParams
 from cable_env.scenarios import scenario_names
 

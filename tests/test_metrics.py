@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cable_env.metrics import METRICS, EpisodeTrace, aggregate, episode_metrics
+from cable_env.bench.metrics import METRICS, EpisodeTrace, aggregate, episode_metrics
 
 DT = 0.01
 K = 1000

@@ -1,0 +1,13 @@
+"""The benchmark side of ``cable_env``: evaluation, metrics, audit, scoring, reporting, CLI.
+
+Layers (each a module of one concept):
+
+- :mod:`~cable_env.bench.evaluation`: batched rollouts of any policy on fixed seeds;
+- :mod:`~cable_env.bench.metrics`: per-episode metrics and their aggregation over seeds;
+- :mod:`~cable_env.bench.reporting`: tables, result files, the leaderboard and figures;
+- :mod:`~cable_env.bench.cli`: what ``evaluate.py`` does once its arguments are parsed.
+
+Nothing here is imported by ``import cable_env``; the physics and the environments do not
+depend on this package. The old flat names (``cable_env.evaluation``, ``cable_env.metrics``,
+``cable_env.reporting``, ``cable_env.cli``) stay importable and are these same modules.
+"""
