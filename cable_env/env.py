@@ -113,15 +113,32 @@ class CableRobotEnv(gym.Env):
 
     ``q``, ``qd`` (true state), ``q_ref``, ``qd_ref``, ``tensions``
     (applied, N), ``tensions_cmd`` (N), ``wind_velocity`` (m/s), ``wind_force`` (N),
-    ``wind_speed`` (V(t), m/s), ``feasible`` (wrench allocation met the force within
-    bounds; always True in tension mode), ``wrench_error`` (N), ``error_m`` (‖q − q_d‖),
-    ``t`` (s), ``failure`` (code above). Arrays are fresh every step.
+    ``wind_speed`` (V(t), m/s), ``wrench_error`` (N), ``error_m`` (‖q − q_d‖),
+    ``t`` (s), ``failure`` (code above), and, with no controller involved:
+
+    - ``reference_margin_n`` (N): the capacity margin (:mod:`cable_env.capacity`) of the
+      force a payload exactly on the reference would need now, W T = m q̈_d + m g e_z −
+      F_w(V_w, q̇_d) for the true plant and the true wind at t: its distance from the
+      edge of the wrench set {W(q_d) T : T_min ≤ T ≤ T_max} inside it; outside it,
+      minus a lower bound of its distance from the set.
+    - ``feasible``: ``reference_margin_n ≥ 0``, i.e. some bounded tensions could hold
+      the payload on the reference at this instant; physics only.
+
+    and the controller's own clipping, never mixed into ``feasible``:
+
+    - ``saturated``: tension mode, some action component was outside [−1, 1] and was
+      clipped; wrench mode, the same, or the allocator could not meet the requested
+      force within the bounds (``wrench_error`` then says by how much). False at
+      reset.
+
+    Arrays are fresh every step.
 
     ## Arguments
 
     - ``scenario``: a registered name (default ``"paper"``), a path to a ``.toml`` file,
       a :class:`~cable_env.scenarios.Scenario`, a generator such as ``"random-gusts"``,
-      or a list of these (one is drawn per episode). See ``cable_env.scenario_names()``.
+      or a list of these (one is drawn per episode); ``None`` is the default. See
+      ``cable_env.scenario_names()``.
     - ``action_mode``: ``"tension"`` or ``"wrench"``.
     - ``render_mode``: ``None``, ``"rgb_array"`` or ``"human"`` (matplotlib).
     - ``task``: :class:`~cable_env.params.TaskParams` (reward weights, failure bound,

@@ -2,10 +2,11 @@
 
 One call advances every active robot by one control step: map the action to a tension
 command (tension mode) or allocate a wrench (wrench mode), advance the turbulence, fill
-the wind samples, integrate with RK4, evaluate the reference, then write the observation,
-the info row, the reward and the termination flags. The per-robot work is the composition
-of the primitives in :mod:`dynamics`, :mod:`wind`, :mod:`trajectories` and
-:mod:`allocation`; nothing here restates their formulas.
+the wind samples, integrate with RK4, evaluate the reference and the capacity margin of
+the force it needs, then write the observation, the info row, the reward and the
+termination flags. The per-robot work is the composition of the primitives in
+:mod:`dynamics`, :mod:`wind`, :mod:`trajectories`, :mod:`allocation` and
+:mod:`capacity`; nothing here restates their formulas.
 
 Robots go through in blocks of ``layout.LANES``: a scalar pass prepares each robot's lane
 (command, wind samples), the lane integrator advances the whole block, and a scalar pass
@@ -24,6 +25,7 @@ from numba import njit, prange
 
 from cable_env import layout as L
 from cable_env.allocation import allocate_one
+from cable_env.capacity import capacity_margin_one
 from cable_env.dynamics import (
     integrate_lanes,
     load_lane,
@@ -32,7 +34,12 @@ from cable_env.dynamics import (
     wind_force_one,
 )
 from cable_env.trajectories import reference_one
-from cable_env.wind import fill_wind_samples, turbulence_step_one, wind_velocity_one
+from cable_env.wind import (
+    fill_wind_samples,
+    turbulence_start_one,
+    turbulence_step_one,
+    wind_velocity_one,
+)
 
 
 @njit(cache=True, inline="always")
@@ -80,6 +87,31 @@ def _wind_force_output(s, p, o):
     )
     o[L.O_WINDF], o[L.O_WINDF + 1], o[L.O_WINDF + 2] = fx, fy, fz
     return fx, fy, fz
+
+
+@njit(cache=True, inline="always")
+def _reference_margin_output(p, ref, o):
+    """Capacity margin of the force the reference ``ref`` needs in the wind in ``o``.
+
+    A payload on the reference needs W T = m q̈_d + m g e_z − F_w(V_w, q̇_d) + c q̇_d − F_ext
+    (true plant): ``feasible`` says whether bounded tensions can give it, whatever the
+    controller does.
+    """
+    wx, wy, wz = wind_force_one(
+        ref[3], ref[4], ref[5], o[L.O_WINDV], o[L.O_WINDV + 1], o[L.O_WINDV + 2], p[L.P_DRAG]
+    )
+    m, c = p[L.P_MASS], p[L.P_DAMPING]
+    margin = capacity_margin_one(
+        p,
+        ref[0],
+        ref[1],
+        ref[2],
+        m * ref[6] - wx + c * ref[3] - p[L.P_FEXT],
+        m * ref[7] - wy + c * ref[4] - p[L.P_FEXT + 1],
+        m * (ref[8] + p[L.P_GRAVITY]) - wz + c * ref[5] - p[L.P_FEXT + 2],
+    )
+    o[L.O_MARGIN] = margin
+    o[L.O_FEASIBLE] = 1.0 if margin >= 0.0 else 0.0
 
 
 @njit(cache=True, inline="always")
@@ -132,15 +164,20 @@ def _prepare(i, lane, rows, noise, action, out, a, x0):
     nz = noise[i, row]
     tmin, tmax = p[L.P_TMIN], p[L.P_TMAX]
     cmd = o[L.O_TCMD : L.O_TCMD + 4]
+    # Saturated: the controller asked for more than it gets (a clipped action component,
+    # or in wrench mode a force the allocator cannot meet within the bounds).
+    clipped = False
     if int(shared[L.K_MODE]) == L.MODE_TENSION:
         for c in range(4):
             act = min(max(action[i, c], -1.0), 1.0)
+            clipped = clipped or act != action[i, c]
             cmd[c] = tmin + 0.5 * (act + 1.0) * (tmax - tmin)
-        o[L.O_FEASIBLE] = 1.0
         o[L.O_WRENCH_ERR] = 0.0
     else:
         nominal = shared[L.SHARED_NOMINAL :]
         scale = shared[L.K_WRENCH_SCALE]
+        for c in range(3):
+            clipped = clipped or abs(action[i, c]) > 1.0
         fx = scale * min(max(action[i, 0], -1.0), 1.0)
         fy = scale * min(max(action[i, 1], -1.0), 1.0)
         fz = nominal[L.P_MASS] * nominal[L.P_GRAVITY] + scale * min(max(action[i, 2], -1.0), 1.0)
@@ -159,11 +196,18 @@ def _prepare(i, lane, rows, noise, action, out, a, x0):
         )
         for c in range(4):
             cmd[c] = min(max(cmd[c], tmin), tmax)  # the winches' own limits
-        o[L.O_FEASIBLE] = 1.0 if feasible else 0.0
+        clipped = clipped or not feasible
         o[L.O_WRENCH_ERR] = wrench_err
+    o[L.O_SATURATED] = 1.0 if clipped else 0.0
     turb0 = s[L.S_TURB : L.S_TURB + 3]
     turb1 = work[L.WORK_TURB : L.WORK_TURB + 3]
-    turbulence_step_one(w, turb0, nz[L.N_TURB : L.N_TURB + 3], turb1)
+    turbulence_step_one(
+        w,
+        s[L.S_TURB_X : L.S_TURB_X + 6],
+        nz[L.N_TURB : L.N_TURB + L.N_TURB_SIZE],
+        work[L.WORK_TURB_X : L.WORK_TURB_X + 6],
+        turb1,
+    )
     t0 = count[L.I_STEP] * dt
     nw = 3 * (2 * nsub + 1)
     lanes = L.LANES
@@ -184,11 +228,14 @@ def _finish(i, row, rows, noise, obs, out):
     o, ob = out[i], obs[i]
     for j in range(3):
         s[L.S_TURB + j] = turb1[j]
+    for j in range(6):
+        s[L.S_TURB_X + j] = work[L.WORK_TURB_X + j]
     k = count[L.I_STEP] + 1.0
     count[L.I_STEP] = k
     t1 = k * shared[L.K_DT]
     _wind_force_output(s, p, o)
     ref = reference_one(int(e[L.E_TRAJ_KIND]), e[L.E_TRAJ :], t1)
+    _reference_margin_output(p, ref, o)
     ex = ref[0] - s[L.S_Q]
     ey = ref[1] - s[L.S_Q + 1]
     ez = ref[2] - s[L.S_Q + 2]
@@ -278,7 +325,7 @@ def step_parallel(rows, noise, action, obs, out, blocks):
 
 @njit(cache=True)
 def reset_one(i, rows, noise, obs, out):
-    """Finish resetting robot ``i`` whose rows, q0, q̇0 and turbulence are already set.
+    """Finish resetting robot ``i`` whose rows, q0, q̇0 and noise block are already set.
 
     The winches start at the tensions that balance gravity, the reference acceleration and
     the wind at t = 0 for the true plant, so the episode starts without a tension jump.
@@ -287,13 +334,17 @@ def reset_one(i, rows, noise, obs, out):
     o, ob = out[i], obs[i]
     ref = reference_one(int(e[L.E_TRAJ_KIND]), e[L.E_TRAJ :], 0.0)
     turb = s[L.S_TURB : L.S_TURB + 3]
+    turbulence_start_one(  # node 0 of the turbulence, from the noise row of the reset
+        w, noise[i, 0, L.N_TURB : L.N_TURB + L.N_TURB_SIZE], s[L.S_TURB_X : L.S_TURB_X + 6], turb
+    )
     o[L.O_WINDV], o[L.O_WINDV + 1], o[L.O_WINDV + 2], o[L.O_WINDSPEED] = wind_velocity_one(
         w, 0.0, turb[0], turb[1], turb[2]
     )
     fx, fy, fz = _wind_force_output(s, p, o)
+    _reference_margin_output(p, ref, o)
     m = p[L.P_MASS]
     tension = s[L.S_T : L.S_T + 4]
-    feasible, werr = allocate_one(
+    _, werr = allocate_one(
         p,
         s[L.S_Q],
         s[L.S_Q + 1],
@@ -315,7 +366,7 @@ def reset_one(i, rows, noise, obs, out):
     ex = ref[0] - s[L.S_Q]
     ey = ref[1] - s[L.S_Q + 1]
     ez = ref[2] - s[L.S_Q + 2]
-    o[L.O_FEASIBLE] = 1.0 if feasible else 0.0
+    o[L.O_SATURATED] = 0.0  # no controller has acted yet
     o[L.O_ERROR] = math.sqrt(ex * ex + ey * ey + ez * ez)
     o[L.O_WRENCH_ERR] = werr
     o[L.O_TIME] = 0.0

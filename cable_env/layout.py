@@ -34,16 +34,28 @@ W_EOG_START = 11  # s
 W_EOG_PERIOD = 12  # T, s
 W_EOG_AMP = 13  # V_gust, m/s
 W_TURB_SIGMA = 14  # 3 columns (u, v, w), m/s
-W_TURB_DECAY = 17  # 3 columns, a = exp(−dt / T)
-W_TURB_GAIN = 20  # 3 columns, sigma · sqrt(1 − a²)
-W_NGUST = 23  # number of gusts used
-W_COS_HEADING = 24  # cos psi_0
-W_SIN_HEADING = 25  # sin psi_0
-W_RAND_DC = 26  # cos(omega_n h / 2): one half-substep rotation of the random component
-W_RAND_DS = 27  # sin(omega_n h / 2)
-W_GUST = 28  # MAX_GUSTS × (start s, period s, amplitude m/s)
+W_TURB_KIND = 17  # TURB_* below: how the turbulence nodes are produced
+# Turbulence filter (TURB_FILTER): per axis (u, v, w) a two-state linear filter driven by
+# white noise, discretised exactly over one control step (cable_env.wind):
+#   x⁺ = Φ x + G n, n ~ N(0, I₂), G = chol(Q_d);  output C x⁺;  stationary start x = S n.
+W_TURB_FILTER = 18  # 3 × TF_SIZE columns, axis-major
+TF_PHI = 0  # Φ11, Φ12, Φ21, Φ22 (dimensionless)
+TF_CHOL = 4  # G11, G21, G22 (lower Cholesky factor of Q_d; state units)
+TF_OUT = 7  # C1, C2: m/s per state unit
+TF_START = 9  # S11, S21, S22 (lower Cholesky factor of the stationary covariance)
+TF_SIZE = 12
+W_NGUST = W_TURB_FILTER + 3 * TF_SIZE  # number of gusts used
+W_COS_HEADING = W_NGUST + 1  # cos psi_0
+W_SIN_HEADING = W_NGUST + 2  # sin psi_0
+W_RAND_DC = W_NGUST + 3  # cos(omega_n h / 2): one half-substep rotation of the random component
+W_RAND_DS = W_NGUST + 4  # sin(omega_n h / 2)
+W_GUST = W_NGUST + 5  # MAX_GUSTS × (start s, period s, amplitude m/s)
 MAX_GUSTS = 8
 W_SIZE = W_GUST + 3 * MAX_GUSTS
+
+TURB_NONE = 0
+TURB_FILTER = 1  # Dryden: the filter above, fed with the N_TURB standard normals
+TURB_SERIES = 2  # Kaimal: the N_TURB columns hold the precomputed node values (u, v, w)
 
 # Episode row: what else a robot's current scenario fixes.
 E_STEPS = 0  # episode length in control steps (truncation)
@@ -62,7 +74,8 @@ S_T = 6  # 4, applied tensions, N
 S_TURB = 10  # 3, turbulence (u, v, w) at the current control step, m/s
 S_PREV_CMD = 13  # 4, tension command of the previous step, N
 S_QMEAS = 17  # 3, last measured position (used by the wrench-mode allocator), m
-S_SIZE = 20
+S_TURB_X = 20  # 6, turbulence filter state (2 per axis) at the current control step
+S_SIZE = 26
 
 # Lane block: robots are integrated LANES at a time in structure-of-arrays form, so the
 # compiler vectorises the RK4 across robots. Row r of a block holds one quantity for
@@ -112,8 +125,9 @@ R_WIND = R_PLANT + P_SIZE
 R_EPISODE = R_WIND + W_SIZE
 R_WORK = R_EPISODE + E_SIZE  # scratch of the wrench allocator and the next turbulence node
 ALLOC_WORK = 40  # scratch floats of one allocation (cable_env.allocation)
-WORK_TURB = ALLOC_WORK  # 3 floats: turbulence at the next control step
-WORK_SIZE = ALLOC_WORK + 3
+WORK_TURB = ALLOC_WORK  # 3 floats: turbulence at the next control step, m/s
+WORK_TURB_X = ALLOC_WORK + 3  # 6 floats: turbulence filter state at the next control step
+WORK_SIZE = ALLOC_WORK + 9
 R_COUNT = R_WORK + WORK_SIZE  # I_SIZE counters (I_* below), stored as floats
 R_SHARED = R_COUNT + 3  # the shared row (K_* then the nominal plant), the same for all robots
 R_SIZE = R_SHARED + SHARED_SIZE
@@ -121,12 +135,16 @@ R_SIZE = R_SHARED + SHARED_SIZE
 MODE_TENSION = 0
 MODE_WRENCH = 1
 
-# Noise buffer columns (standard normal draws).
-N_TURB = 0  # 3
-N_POS = 3  # 3
-N_VEL = 6  # 3
-N_TEN = 9  # 4
-N_SIZE = 13
+# Noise buffer columns (standard normal draws). Each row belongs to one control-step node
+# (row 0 of the block drawn at reset to node 0, the reset itself): TURB_FILTER reads
+# N_TURB_SIZE standard normals there (at node 0 they draw the stationary start),
+# TURB_SERIES reads the turbulence (u, v, w) at that node itself, m/s.
+N_TURB = 0  # N_TURB_SIZE
+N_TURB_SIZE = 6
+N_POS = 6  # 3
+N_VEL = 9  # 3
+N_TEN = 12  # 4
+N_SIZE = 16
 
 # Output row of one step (info and reward), float64.
 O_Q = 0
@@ -138,15 +156,17 @@ O_TCMD = 16
 O_WINDV = 20
 O_WINDF = 23
 O_WINDSPEED = 26
-O_FEASIBLE = 27
+O_FEASIBLE = 27  # 1: O_MARGIN ≥ 0 (physics only, no controller involved)
 O_ERROR = 28
 O_WRENCH_ERR = 29
 O_TIME = 30
-O_REWARD = 31
-O_TERMINATED = 32
-O_TRUNCATED = 33
-O_FAILURE = 34  # FAIL_* code
-O_SIZE = 35
+O_MARGIN = 31  # capacity margin of the force the reference needs in the true wind now, N
+O_SATURATED = 32  # 1: the controller's request was clipped (action, or wrench allocation)
+O_REWARD = 33
+O_TERMINATED = 34
+O_TRUNCATED = 35
+O_FAILURE = 36  # FAIL_* code
+O_SIZE = 37
 
 FAIL_NONE = 0
 FAIL_FRAME = 1  # left the frame (x, y outside the pulley rectangle, or z above the pulleys)

@@ -6,10 +6,11 @@ one robot of a vector env and a single env seeded alike produce identical number
 
 Randomness: robot i draws everything from its own generator ``rngs[i]`` (the single
 env's ``np_random``), in a fixed order at reset (scenario choice, the random wind
-component's R and φ_n, the stationary turbulence start, a block of noise). Turbulence
-increments and sensor noise for the next ``noise_chunk`` control steps are drawn as one
-block per robot and refilled when used up, which keeps the Python work per step
-independent of N.
+component's R and φ_n, a Kaimal episode's whole turbulence series, a block of noise).
+Dryden turbulence normals and sensor noise for the next ``noise_chunk`` control steps are
+drawn as one block per robot and refilled when used up, which keeps the Python work per
+step independent of N; the block's row 0 at reset draws the stationary turbulence start.
+A Kaimal robot's block carries its series' node values instead of turbulence normals.
 """
 
 from __future__ import annotations
@@ -27,8 +28,9 @@ from cable_env.allocation import PARALLEL_MIN_BATCH
 from cable_env.dynamics import lane_block_size
 from cable_env.kernel import reset_robots, step_parallel, step_serial
 from cable_env.params import PlantParams, TaskParams, plant_row
+from cable_env.scenarios import DEFAULT_SCENARIO, ScenarioError, ScenarioLike, resolve_scenario
 from cable_env.scenarios import Scenario as _Scenario
-from cable_env.scenarios import ScenarioLike, resolve_scenario
+from cable_env.wind import kaimal_amplitudes, kaimal_series
 
 __all__ = ["ACTION_MODES", "EncodedScenario", "ScenarioPool", "Simulation"]
 
@@ -47,6 +49,8 @@ class EncodedScenario:
     sigma: np.ndarray  # stationary turbulence std (u, v, w), m/s
     q0: np.ndarray
     qd0: np.ndarray
+    # Kaimal: Fourier amplitudes of the episode's turbulence synthesis (3, M/2 + 1), or None.
+    spectrum: np.ndarray | None = None
 
     @property
     def turbulent(self) -> bool:
@@ -70,6 +74,14 @@ def encode_scenario(scenario: _Scenario) -> EncodedScenario:
     episode[L.E_TRAJ :] = traj
     q0, qd0 = scenario.initial_state()
     wind = scenario.wind.encode(p.dt, p.substeps)
+    spectrum = None
+    if wind[L.W_TURB_KIND] == L.TURB_SERIES:  # nodes 0 … steps of the episode
+        spectrum = kaimal_amplitudes(
+            wind[L.W_TURB_SIGMA : L.W_TURB_SIGMA + 3],
+            scenario.wind.turbulence_time_constants(),
+            p.dt,
+            scenario.steps + 1,
+        )
     return EncodedScenario(
         scenario=scenario,
         plant=plant_row(p),
@@ -78,6 +90,7 @@ def encode_scenario(scenario: _Scenario) -> EncodedScenario:
         sigma=wind[L.W_TURB_SIGMA : L.W_TURB_SIGMA + 3].copy(),
         q0=q0,
         qd0=qd0,
+        spectrum=spectrum,
     )
 
 
@@ -88,9 +101,18 @@ class ScenarioPool:
     generator entry is then sampled with the same generator.
     """
 
-    def __init__(self, spec: str | Path | ScenarioLike | Sequence[str | Path | ScenarioLike]):
+    def __init__(
+        self, spec: str | Path | ScenarioLike | Sequence[str | Path | ScenarioLike] | None
+    ):
+        if spec is None:  # not given (as in ``reset(options={"scenario": None})``)
+            spec = DEFAULT_SCENARIO
         if isinstance(spec, (str, Path, _Scenario)) or hasattr(spec, "sample"):
             entries = [resolve_scenario(spec)]
+        elif not isinstance(spec, Sequence):
+            raise ScenarioError(
+                "scenario: expected a name, a .toml path, a Scenario or a list of these, "
+                f"got {type(spec).__name__} {spec!r}"
+            )
         else:
             entries = [resolve_scenario(s) for s in spec]
         if not entries:
@@ -158,6 +180,8 @@ class Simulation:
         self.noise = np.zeros((n, 1, L.N_SIZE))
         self.rngs: list[np.random.Generator | None] = [None] * n
         self.encoded: list[EncodedScenario | None] = [None] * n
+        # Kaimal robots: the episode's turbulence at every node, (steps + 1, 3) m/s.
+        self.turbulence_series: list[np.ndarray | None] = [None] * n
         self._step = step_parallel if n >= PARALLEL_MIN_BATCH else step_serial
         self.set_pool(pool)
 
@@ -210,11 +234,17 @@ class Simulation:
         return float(self.shared[0, L.K_DT])
 
     # -------------------------------------------------------------------------- reset
-    def _refill(self, i: int) -> None:
+    def _refill(self, i: int, node: int) -> None:
+        """Fill robot ``i``'s noise block; its row 0 belongs to control-step node ``node``."""
         enc, rng, buf = self.encoded[i], self.rngs[i], self.noise[i]
         chunk = buf.shape[0]
-        if enc.turbulent:
-            buf[:, L.N_TURB : L.N_TURB + 3] = rng.standard_normal((chunk, 3))
+        series = self.turbulence_series[i]
+        if series is not None:  # past the episode's end (no autoreset) it repeats
+            buf[:, L.N_TURB : L.N_TURB + 3] = series[(node + np.arange(chunk)) % len(series)]
+        elif enc.turbulent:
+            buf[:, L.N_TURB : L.N_TURB + L.N_TURB_SIZE] = rng.standard_normal(
+                (chunk, L.N_TURB_SIZE)
+            )
         if enc.noisy:
             buf[:, L.N_POS :] = rng.standard_normal((chunk, L.N_SIZE - L.N_POS))
         self.ints[i, L.I_ROW] = 0
@@ -243,11 +273,17 @@ class Simulation:
             self.wind[i, L.W_RAND_PHASE] = phase
             s = self.state[i]
             s[:] = 0.0
-            s[L.S_TURB : L.S_TURB + 3] = enc.sigma * rng.standard_normal(3)
+            # Kaimal: the whole episode's turbulence now; Dryden draws with the noise
+            # block, whose row 0 gives the stationary start (kernel.reset_one).
+            self.turbulence_series[i] = (
+                None
+                if enc.spectrum is None
+                else kaimal_series(enc.spectrum, enc.scenario.steps + 1, rng)
+            )
             s[L.S_Q : L.S_Q + 3] = enc.q0 if q0 is None else q0[j]
             s[L.S_QD : L.S_QD + 3] = enc.qd0 if qd0 is None else qd0[j]
             self.noise[i] = 0.0
-            self._refill(i)
+            self._refill(i, 0)
         reset_robots(np.asarray(idx, dtype=np.int64), self.rows, self.noise, obs, out)
 
     # --------------------------------------------------------------------------- step
@@ -258,7 +294,7 @@ class Simulation:
             raise ValueError("action contains NaN or inf; actions must be finite")
         if need and self.noisy:
             for i in np.flatnonzero(self.ints[:, L.I_ROW] >= self.noise.shape[1]):
-                self._refill(i)
+                self._refill(i, int(self.ints[i, L.I_STEP]) + 1)
 
     def check_start(self, q0: np.ndarray, name: str) -> None:
         """Raise if any start position lies outside the frame or is not finite."""
@@ -287,9 +323,11 @@ INFO_COLUMNS = {
     "wrench_error": (L.O_WRENCH_ERR, 0),
     "error_m": (L.O_ERROR, 0),
     "t": (L.O_TIME, 0),
+    "reference_margin_n": (L.O_MARGIN, 0),
+    "saturated": (L.O_SATURATED, 0),
     "failure": (L.O_FAILURE, 0),
 }
-INFO_SCALAR_TYPES = {"feasible": bool, "failure": int}
+INFO_SCALAR_TYPES = {"feasible": bool, "saturated": bool, "failure": int}
 _ARRAYS = [(k, c, c + w) for k, (c, w) in INFO_COLUMNS.items() if w]
 _SCALARS = [(k, c, INFO_SCALAR_TYPES.get(k, float)) for k, (c, w) in INFO_COLUMNS.items() if not w]
 
@@ -306,7 +344,7 @@ _T, _TCMD, _WV, _WF = (
     _cols("wind_velocity"),
     _cols("wind_force"),
 )
-_SCALAR_SLICE = slice(L.O_WINDSPEED, L.O_TIME + 1)
+_SCALAR_SLICE = slice(L.O_WINDSPEED, L.O_SATURATED + 1)
 
 
 def info_from_row(
@@ -327,7 +365,7 @@ def info_from_row(
     Spelled out, with its slices bound as defaults, because it runs at every step of the
     single env; ``tests/test_env.py`` checks it against :func:`info_from_rows`.
     """
-    wind_speed, feasible, error, wrench_error, t = o[_scalars].tolist()
+    wind_speed, feasible, error, wrench_error, t, margin, saturated = o[_scalars].tolist()
     return {
         "q": o[_q],
         "qd": o[_qd],
@@ -342,6 +380,8 @@ def info_from_row(
         "wrench_error": wrench_error,
         "error_m": error,
         "t": t,
+        "reference_margin_n": margin,
+        "saturated": saturated > 0.5,
         "failure": int(o[_failure]),
     }
 

@@ -27,6 +27,12 @@ class CableRobotVectorEnv(VectorEnv):
     reports every key). Robot i behaves exactly like a single env seeded with
     ``seed + i`` (or ``seed[i]`` for a list), step by step.
 
+    Info: the single env's keys (its docstring's Info section), each batched:
+    ``reference_margin_n`` (N,) float, N, the capacity margin of the force the reference
+    needs in the true wind; ``feasible`` (N,) bool, that margin ≥ 0 (physics only);
+    ``saturated`` (N,) bool, the robot's action was clipped (or, in wrench mode, its
+    force could not be allocated within the bounds).
+
     Autoreset (``autoreset_mode``):
 
     - ``NEXT_STEP`` (default, as Gymnasium's own vector envs): the step after a robot's

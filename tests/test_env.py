@@ -162,7 +162,7 @@ def test_single_info_matches_the_batched_layout():
         np.testing.assert_array_equal(np.asarray(value), batched[key][0], err_msg=key)
         assert type(value) is type(info[key])
     assert info["error_m"] == pytest.approx(np.linalg.norm(info["q"] - info["q_ref"]))
-    assert not info["feasible"] and info["wrench_error"] > 1.0
+    assert info["saturated"] and info["wrench_error"] > 1.0
 
 
 def test_observation_decodes_to_the_true_state_without_noise():
@@ -195,7 +195,7 @@ def test_wrench_mode_applies_the_allocated_force():
     env = gym.make("CableRobot-v0", scenario="calm", action_mode="wrench").unwrapped
     env.reset(seed=0, options={"q0": [10.0, 6.0, 5.0], "qd0": [0.0, 0.0, 0.0]})
     _, _, _, _, info = env.step(np.array([0.1, -0.05, 0.02], dtype=np.float32))
-    assert info["feasible"] and info["wrench_error"] < 1e-9
+    assert not info["saturated"] and info["wrench_error"] < 1e-9
     w = geometry.structure_matrix(np.array([10.0, 6.0, 5.0]), env.params)[0]
     np.testing.assert_allclose(w @ info["tensions_cmd"], [20.0, -10.0, 49.0 + 4.0], atol=1e-9)
 

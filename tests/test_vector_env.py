@@ -26,7 +26,7 @@ amplitude = 1.0
 omega = 2.0
 [wind.turbulence]
 model = "dryden"
-intensity = "moderate"
+intensity = 0.3
 [sensor]
 position_std = 0.002
 velocity_std = 0.01
