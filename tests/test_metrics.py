@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cable_env.bench.metrics import METRICS, EpisodeTrace, aggregate, episode_metrics
+from cable_env.bench.metrics import (
+    METRICS,
+    EpisodeTrace,
+    aggregate,
+    check_finite,
+    episode_metrics,
+    finite_trace,
+)
 
 DT = 0.01
 K = 1000
@@ -20,7 +27,8 @@ def trace(**overrides) -> EpisodeTrace:
         tensions_cmd=np.full((K, 4), 30.0),
         previous_cmd=np.full(4, 30.0),
         length_rates=np.zeros((K, 4)),
-        infeasible=np.zeros(K, dtype=bool),
+        reference_margin=np.full(K, 40.0),
+        saturated=np.zeros(K, dtype=bool),
         rewards=np.full(K, -0.5),
         failed=False,
         tension_min=5.0,
@@ -75,19 +83,23 @@ def test_bounds_saturation_feasibility_and_energy():
     applied[3, 2] = 4.0 + 1.0
     applied[7, 3] = 249.0
     rates = np.tile([0.1, -0.1, 0.2, 0.0], (K, 1))
-    infeasible = np.zeros(K, dtype=bool)
-    infeasible[: K // 4] = True
+    margin = np.full(K, 12.0)
+    margin[: K // 4] = -3.0  # the reference itself is beyond the cables: physics
+    saturated = np.zeros(K, dtype=bool)
+    saturated[K // 2 : K // 2 + K // 10] = True  # the controller's own demand clipped
     m = episode_metrics(
         trace(
             tensions_cmd=cmd,
             tensions=applied,
             length_rates=rates,
-            infeasible=infeasible,
+            reference_margin=margin,
+            saturated=saturated,
             failed=True,
         )
     )
     assert m["saturation_fraction"] == pytest.approx((K + K / 2) / (4 * K))
     assert m["infeasible_fraction"] == pytest.approx(0.25)
+    assert m["clipped_fraction"] == pytest.approx(0.1)
     assert (m["tension_min_n"], m["tension_max_n"]) == (5.0, 249.0)
     # Σ |T L̇| dt: 30 N × (0.1 + 0.1 + 0.2) m/s over K dt, adjusted for the two odd samples.
     expected = (30 * 0.4 * K - 30 * 0.2 + 5.0 * 0.2) * DT
@@ -105,7 +117,8 @@ def failed_after(err: np.ndarray) -> dict[str, float]:
             tensions=np.full((n, 4), 30.0),
             tensions_cmd=np.full((n, 4), 30.0),
             length_rates=np.zeros((n, 4)),
-            infeasible=np.zeros(n, dtype=bool),
+            reference_margin=np.full(n, 40.0),
+            saturated=np.zeros(n, dtype=bool),
             rewards=np.zeros(n),
             failed=True,
             total_steps=K,
@@ -139,3 +152,101 @@ def test_aggregate_gives_mean_std_and_a_deterministic_bootstrap_interval():
     assert 1.0 <= lo < 2.5 < hi <= 4.0
     single = aggregate(episodes[:1])
     assert single["rmse_m"] == {"mean": 1.0, "std": 0.0, "ci95": [1.0, 1.0]}
+
+
+def test_the_physics_share_covers_the_steps_lived_of_a_whole_scenario_margin():
+    # The audit's margin spans the scenario (K steps); a failure after K/2 steps is
+    # judged on its own steps only, where half of them are infeasible.
+    margin = np.full(K, 10.0)
+    margin[K // 4 : K // 2] = -1.0
+    n = K // 2
+    m = episode_metrics(
+        trace(
+            error=np.zeros((n, 3)),
+            velocity_error=np.zeros((n, 3)),
+            tensions=np.full((n, 4), 30.0),
+            tensions_cmd=np.full((n, 4), 30.0),
+            length_rates=np.zeros((n, 4)),
+            reference_margin=margin,
+            saturated=np.zeros(n, dtype=bool),
+            rewards=np.zeros(n),
+            failed=True,
+            total_steps=K,
+        )
+    )
+    assert m["infeasible_fraction"] == pytest.approx(0.5)
+
+
+def test_reach_time_and_rmse_after_reach():
+    err = np.zeros((K, 3))
+    err[:300, 0] = 0.5  # off the reference until step 300 (t = 3 s)
+    err[300:, 1] = 0.02
+    m = episode_metrics(trace(error=err))
+    assert m["settling_time_s"] == pytest.approx(300 * DT)
+    assert m["rmse_after_reach_m"] == pytest.approx(0.02)
+    # Never reached (outside the band at the last step): the whole episode's RMSE.
+    err[-1, 0] = 0.3
+    m = episode_metrics(trace(error=err))
+    assert m["settling_time_s"] == pytest.approx(K * DT)
+    assert m["rmse_after_reach_m"] == pytest.approx(m["rmse_m"])
+
+
+def test_time_beyond_10cm_and_recovery_after_the_margin_turns_positive():
+    err = np.zeros((K, 3))
+    err[200:450, 2] = 0.4  # blown off during and after the infeasible stretch
+    err[600, 2] = 0.11  # one late excursion: recovered for good only after it
+    margin = np.full(K, 5.0)
+    margin[100:300] = -2.0  # steps 101..300 infeasible: the wind is holdable from t = 3 s
+    m = episode_metrics(trace(error=err, reference_margin=margin))
+    assert m["time_beyond_10cm_s"] == pytest.approx(251 * DT)
+    assert m["recovery_time_s"] == pytest.approx((601 - 300) * DT)
+    # Back within 10 cm before the margin turns positive: nothing to recover.
+    err[250:, 2] = 0.0
+    assert episode_metrics(trace(error=err, reference_margin=margin))["recovery_time_s"] == 0.0
+    # Never back: censored at the end of the episode.
+    err[-1, 2] = 1.0
+    m = episode_metrics(trace(error=err, reference_margin=margin))
+    assert m["recovery_time_s"] == pytest.approx((K - 300) * DT)
+    # No infeasible step: the time until the error stays within 10 cm.
+    m = episode_metrics(trace(error=err, reference_margin=np.full(K, 5.0)))
+    assert m["recovery_time_s"] == pytest.approx(K * DT)
+
+
+def test_a_blown_up_episode_is_scored_as_a_failure_holding_its_last_finite_error():
+    lived = 400
+    err = np.tile([0.0, 0.02, 0.0], (K, 1))
+    err[lived - 1] = [0.0, 0.0, 0.7]  # the last finite error before the blow-up
+    err[lived:] = np.nan
+    vel = np.zeros((K, 3))
+    vel[lived:] = np.inf
+    cmd = np.full((K, 4), 30.0)
+    cmd[lived + 3 :] = np.nan
+    m = episode_metrics(trace(error=err, velocity_error=vel, tensions_cmd=cmd, tensions=cmd.copy()))
+    assert all(np.isfinite(v) for v in m.values())
+    assert m["failure_rate"] == 1.0
+    # The same as an episode that failed after `lived` steps with that error: the rest
+    # held, scored over the whole scenario.
+    reference = failed_after(err[:lived])
+    for name in ("rmse_m", "max_error_m", "iae_m_s", "itae_m_s2", "settling_time_s"):
+        assert m[name] == pytest.approx(reference[name]), name
+    assert m["max_error_m"] == pytest.approx(0.7)
+
+
+def test_a_blow_up_at_the_first_step_holds_the_error_at_reset():
+    err = np.full((K, 3), np.nan)
+    tr = trace(error=err, initial_error=np.array([0.0, 0.3, 0.4]))
+    m = episode_metrics(tr)
+    assert m["rmse_m"] == pytest.approx(0.5) and m["failure_rate"] == 1.0
+    finite = trace()
+    assert finite_trace(finite) is finite  # nothing to replace: the same trace
+    with pytest.raises(ValueError, match="initial_error"):
+        episode_metrics(trace(error=err))
+
+
+def test_a_non_finite_metric_names_scenario_seed_and_metric():
+    with pytest.raises(ValueError, match=r"scenario 'gusty' seed 7: metric rmse_m is nan"):
+        check_finite({"rmse_m": float("nan")}, "gusty", 7)
+    episodes = [dict.fromkeys(METRICS, 1.0), dict.fromkeys(METRICS, 1.0)]
+    episodes[1]["tension_tv_n_per_s"] = float("inf")
+    with pytest.raises(ValueError, match=r"scenario 'eog' seed 4: metric tension_tv"):
+        aggregate(episodes, labels=["scenario 'eog' seed 3", "scenario 'eog' seed 4"])

@@ -4,7 +4,13 @@ Layers (each a module of one concept):
 
 - :mod:`~cable_env.bench.evaluation`: batched rollouts of any policy on fixed seeds;
 - :mod:`~cable_env.bench.metrics`: per-episode metrics and their aggregation over seeds;
-- :mod:`~cable_env.bench.reporting`: tables, result files, the leaderboard and figures;
+- :mod:`~cable_env.bench.scoring`: per-track aggregates no scenario dominates (ratios to
+  msmc, normalised score, probability of improvement) with stratified bootstrap
+  intervals, ranks and the leave-one-scenario-out check;
+- :mod:`~cable_env.bench.reporting`: tables, result files and the leaderboard;
+- :mod:`~cable_env.bench.figures`: the paper-style figures, error against time, Pareto;
+- :mod:`~cable_env.bench.files`: atomic output files (through symlinks, devices in place,
+  the usual mode, sets replaced together);
 - :mod:`~cable_env.bench.cli`: what ``evaluate.py`` does once its arguments are parsed.
 
 Nothing here is imported by ``import cable_env``; the physics and the environments do not

@@ -6,13 +6,22 @@ All seeds of a scenario run together as one native vector env, robot i seeded wi
 ``seeds[i]`` exactly as a single env ``reset(seed=seeds[i])`` would be. Actions are
 deterministic. ``info`` is handed to ``predict`` so that a policy declared privileged
 (the oracle) can read the true wind; every other policy ignores it.
+
+Each episode's physics feasibility comes from the scenario's audit
+(:mod:`cable_env.bench.audit`: the reference wrench's capacity margin on the step grid,
+over the whole scenario, so a failed episode still has it) or, without an audit, from
+``info["reference_margin_n"]`` of the steps lived. The controller's own clipping is
+``info["saturated"]`` (the env clipped its request), or-ed with ``not last_feasible``
+for a policy that allocates its force itself (the built-in controllers clip inside their
+allocator, which the env cannot see); a policy without that attribute is measured by
+the env alone. The audit runs once per scenario and is shared by every policy.
 """
 
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -20,11 +29,11 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 
 from cable_env import geometry
-from cable_env.bench.metrics import EpisodeTrace, aggregate, episode_metrics
+from cable_env.bench.metrics import EpisodeTrace, aggregate, check_finite, episode_metrics
 from cable_env.scenarios import ScenarioLike, resolve_scenario
 from cable_env.vector_env import CableRobotVectorEnv
 
-__all__ = ["DEFAULT_SEEDS", "Rollout", "evaluate", "rollout", "scenario_hash"]
+__all__ = ["DEFAULT_SEEDS", "Rollout", "evaluate", "rollout", "scenario_hash", "score_episodes"]
 
 DEFAULT_SEEDS = (0, 1, 2, 3, 4)
 RECORDED = (
@@ -59,11 +68,23 @@ class Rollout:
     record: dict[str, np.ndarray] = field(default_factory=dict)  # (steps, N, ...) if asked
 
 
+def _audit_margins(audit: Any, seeds: list[int], name: str) -> list[np.ndarray] | None:
+    """The audit's per-step reference margin of each seed, in the order of ``seeds``."""
+    if audit is None:
+        return None
+    by_seed = {int(s.seed): np.asarray(s.margin_n, dtype=float) for s in audit.per_seed}
+    missing = [s for s in seeds if s not in by_seed]
+    if missing:
+        raise ValueError(f"the audit of scenario {name!r} does not cover seed {missing[0]}")
+    return [by_seed[s] for s in seeds]
+
+
 def rollout(
     policy: Any,
     scenario: str | Path | ScenarioLike,
     seeds: Sequence[int] = DEFAULT_SEEDS,
     record: bool = False,
+    audit: Any = None,
 ) -> Rollout:
     """Run ``policy`` on ``scenario`` for each seed in one batched env; score each episode.
 
@@ -72,15 +93,26 @@ def rollout(
         scenario: registered name, TOML path or scenario object.
         seeds: one episode per seed.
         record: also keep the full time series in ``Rollout.record`` (for figures).
+        audit: the scenario's :class:`~cable_env.bench.audit.ScenarioAudit` covering
+            ``seeds``; its margin replaces the env's (same definition, whole scenario).
+
+    Raises:
+        ValueError: a metric that is still not finite, naming scenario, seed and metric.
     """
     seeds = [int(s) for s in seeds]
     n = len(seeds)
     if n == 0:
         raise ValueError("rollout needs at least one seed")
     spec = resolve_scenario(scenario)
+    margins = _audit_margins(audit, seeds, spec.name)
     envs = CableRobotVectorEnv(n, scenario=spec, autoreset_mode=AutoresetMode.DISABLED)
     obs, info = envs.reset(seed=seeds)
     policy.reset(n)
+    # Privileged references take the episodes' true plants (and their wind preview);
+    # the true plant never reaches a policy that is not marked privileged.
+    prepare = getattr(policy, "prepare", None)
+    if callable(prepare) and getattr(policy, "privileged", False):
+        prepare(spec, seeds, plants=envs.params)
     max_steps = max(s.steps for s in envs.scenarios)
     pulleys = [p.pulleys for p in envs.params]
     shared_pulleys = all(np.array_equal(p, pulleys[0]) for p in pulleys)
@@ -90,11 +122,13 @@ def rollout(
         "tensions": np.zeros((max_steps, n, 4)),
         "tensions_cmd": np.zeros((max_steps, n, 4)),
         "length_rates": np.zeros((max_steps, n, 4)),
-        "infeasible": np.zeros((max_steps, n), dtype=bool),
+        "reference_margin": np.zeros((max_steps, n)),
+        "saturated": np.zeros((max_steps, n), dtype=bool),
         "rewards": np.zeros((max_steps, n)),
     }
     rec = {k: [] for k in RECORDED} if record else {}
     previous_cmd = info["tensions_cmd"].copy()
+    initial_error = np.asarray(info["q_ref"] - info["q"], dtype=float)
     alive = np.ones(n, dtype=bool)
     steps = np.zeros(n, dtype=np.int64)
     failed = np.zeros(n, dtype=bool)
@@ -117,10 +151,15 @@ def rollout(
                 ]
             )
         buf["length_rates"][k] = rates
-        feasible = getattr(policy, "last_feasible", None)
-        if feasible is None or np.shape(feasible) != (n,):
-            feasible = info["feasible"]
-        buf["infeasible"][k] = ~np.asarray(feasible, dtype=bool)
+        buf["reference_margin"][k] = info["reference_margin_n"]
+        # The controller's own clipping: what the env clipped (an action beyond [−1, 1],
+        # a wrench-mode allocation out of bounds) or, for a policy that allocates a
+        # force itself (``last_feasible``), what its own allocator had to clip.
+        saturated = np.asarray(info["saturated"], dtype=bool)
+        own = getattr(policy, "last_feasible", None)
+        if own is not None and np.shape(own) == (n,):
+            saturated = saturated | ~np.asarray(own, dtype=bool)
+        buf["saturated"][k] = saturated
         buf["rewards"][k] = reward
         if record:
             for key in RECORDED:
@@ -142,39 +181,77 @@ def rollout(
             tension_min=p.tension_min,
             tension_max=p.tension_max,
             total_steps=envs.scenarios[i].steps,
+            initial_error=initial_error[i],
         )
+        if margins is not None:
+            trace = replace(trace, reference_margin=margins[i])
         traces.append(trace)
         metrics.append(episode_metrics(trace))
+        check_finite(metrics[-1], spec.name, seeds[i])
     record_arrays = {key: np.array(v) for key, v in rec.items()}
     return Rollout(spec.name, seeds, traces, metrics, steps, record_arrays)
+
+
+def score_episodes(result: Rollout, audit: Any = None) -> dict[str, Any]:
+    """The result entries of one scenario: its description, metrics and per-seed values.
+
+    Returns ``{"scenario": {"track", "audit", "episodes", "seeds"} (track and audit None
+    without an audit), "per_scenario": {metric: {"mean", "std", "ci95"}}, "per_seed":
+    {metric: [value per seed]}}``; :func:`evaluate` adds the scenario's hash.
+    """
+    labels = [f"scenario {result.scenario!r} seed {s}" for s in result.seeds]
+    return {
+        "scenario": {
+            "track": audit.track if audit is not None else None,
+            "audit": audit.to_json() if audit is not None else None,
+            "episodes": len(result.metrics),
+            "seeds": list(result.seeds),
+        },
+        "per_scenario": aggregate(result.metrics, labels=labels),
+        "per_seed": {k: [m[k] for m in result.metrics] for k in result.metrics[0]},
+    }
 
 
 def evaluate(
     policy: Any,
     scenarios: Sequence[str | Path | ScenarioLike],
     seeds: Sequence[int] = DEFAULT_SEEDS,
+    audits: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Score ``policy`` on each scenario and overall.
 
-    Returns ``{"scenarios": {name: {"episodes", "seeds", "scenario_hash", "metrics",
-    "per_seed"}}, "overall": {metric: {"mean", "std", "ci95"}}, "episodes",
-    "per_episode"}``: ``metrics`` holds mean, std and the 95 % bootstrap interval over
-    seeds, ``per_seed`` every episode's value, ``per_episode`` the raw dicts.
+    Args:
+        policy: batched policy (see module docstring).
+        scenarios: names, TOML paths or scenario objects.
+        seeds: one episode per seed and scenario.
+        audits: ``{scenario name: ScenarioAudit}`` covering ``seeds``; a scenario
+            missing here is audited now (:func:`cable_env.bench.audit.audit_scenario`).
+
+    Returns:
+        ``{"scenarios": {name: {"track", "audit", "episodes", "seeds",
+        "scenario_hash"}}, "per_scenario": {name: {metric: {"mean", "std", "ci95"}}},
+        "per_seed": {name: {metric: [value per seed]}}, "overall": {metric: {...}},
+        "episodes", "per_episode"}``: mean, std and the 95 % bootstrap interval over
+        seeds per scenario, ``overall`` the same pooled over every episode of every
+        scenario, ``per_episode`` the raw dicts.
     """
-    out: dict[str, Any] = {"scenarios": {}, "overall": {}}
-    every = []
+    from cable_env.bench.audit import audit_scenario
+
+    out: dict[str, Any] = {"scenarios": {}, "per_scenario": {}, "per_seed": {}, "overall": {}}
+    every, labels = [], []
     for item in scenarios:
         spec = resolve_scenario(item)
-        result = rollout(policy, spec, seeds)
-        out["scenarios"][spec.name] = {
-            "episodes": len(result.metrics),
-            "seeds": list(result.seeds),
-            "scenario_hash": scenario_hash(spec),
-            "metrics": aggregate(result.metrics),
-            "per_seed": {k: [m[k] for m in result.metrics] for k in result.metrics[0]},
-        }
+        audit = (audits or {}).get(spec.name)
+        if audit is None:
+            audit = audit_scenario(spec, seeds)
+        result = rollout(policy, spec, seeds, audit=audit)
+        part = score_episodes(result, audit)
+        out["scenarios"][spec.name] = {**part["scenario"], "scenario_hash": scenario_hash(spec)}
+        out["per_scenario"][spec.name] = part["per_scenario"]
+        out["per_seed"][spec.name] = part["per_seed"]
         every.extend(result.metrics)
-    out["overall"] = aggregate(every)
+        labels.extend(f"scenario {spec.name!r} seed {s}" for s in result.seeds)
+    out["overall"] = aggregate(every, labels=labels)
     out["episodes"] = len(every)
     out["per_episode"] = every
     return out

@@ -7,25 +7,56 @@ An episode that fails (terminates early) is scored over the scenario's whole len
 its last position and velocity errors are held for the steps it did not live, so failing
 early costs more than failing late and never less than tracking badly to the end. The
 tension, feasibility and energy metrics cover the steps actually taken.
+
+A numerical blow-up is scored the same way, where it arises: :func:`finite_trace`
+replaces every non-finite sample by the last finite one (the error at reset before the
+first) and marks the episode failed, so the metrics of an exploded episode are finite
+and it counts as a failure.
+
+Feasibility is split in two, because they answer different questions:
+
+- ``infeasible_fraction`` is physics: the share of steps whose *reference* wrench (the
+  payload exactly on the reference, in the true wind) lies outside what the cables can
+  produce, i.e. its capacity margin (``info["reference_margin_n"]``, the audit's margin)
+  is negative. It is the same for every policy on the same seed.
+- ``clipped_fraction`` is the controller's own demand: the share of steps where what it
+  asked for was clipped to the cable bounds: by the environment (``info["saturated"]``)
+  or, for a policy that allocates a force itself, by its own allocator (its
+  ``last_feasible`` is False; :mod:`cable_env.bench.evaluation` records the union). A
+  policy without an allocator is measured by the environment's flag alone, never read
+  as 0 for lack of an attribute.
+
+Track headlines (§9): reaching uses the settling time (the reach time: first entry into
+the 5 cm band after which ‖e‖ stays in it) and ``rmse_after_reach_m``; survival uses
+``failure_rate``, ``max_error_m`` (the max excursion), ``time_beyond_10cm_s`` and
+``recovery_time_s`` (defined at :func:`recovery_time`).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 __all__ = [
     "HF_CUTOFF_HZ",
     "METRICS",
+    "RECOVERY_BAND_M",
     "SETTLING_BAND_M",
     "EpisodeTrace",
     "aggregate",
+    "check_finite",
     "episode_metrics",
+    "finite_trace",
+    "recovery_time",
+    "rmse_after_reach",
+    "settling_time",
 ]
 
-SETTLING_BAND_M = 0.05  # settled once ‖e‖ stays within 5 cm to the end of the episode
+SETTLING_BAND_M = 0.05  # settled (reached) once ‖e‖ stays within 5 cm to the end
+RECOVERY_BAND_M = 0.10  # survival: beyond 10 cm counts as lost, back within as recovered
 HF_CUTOFF_HZ = 5.0  # tension power above this counts as chattering
 SATURATION_TOL_N = 1e-6
 
@@ -35,26 +66,37 @@ METRICS = {
     "rmse_x_m": ("m", "RMS of the x error"),
     "rmse_y_m": ("m", "RMS of the y error"),
     "rmse_z_m": ("m", "RMS of the z error"),
-    "max_error_m": ("m", "largest ‖q − q_d‖"),
+    "max_error_m": ("m", "largest ‖q − q_d‖ (the survival track's max excursion)"),
     "iae_m_s": ("m·s", "∫‖e‖ dt"),
     "itae_m_s2": ("m·s²", "∫ t ‖e‖ dt"),
     "vel_rmse_m_s": ("m/s", "RMS of ‖q̇ − q̇_d‖"),
-    "settling_time_s": ("s", f"first time after which ‖e‖ ≤ {SETTLING_BAND_M} m to the end"),
+    "settling_time_s": (
+        "s",
+        f"first time after which ‖e‖ ≤ {SETTLING_BAND_M} m to the end (the reach time)",
+    ),
+    "rmse_after_reach_m": ("m", "RMS of ‖e‖ after the settling time (whole episode if never)"),
+    "time_beyond_10cm_s": ("s", f"time with ‖e‖ > {RECOVERY_BAND_M} m"),
+    "recovery_time_s": (
+        "s",
+        f"from the end of the last negative-margin stretch until ‖e‖ ≤ {RECOVERY_BAND_M} m "
+        "for good (censored at the end)",
+    ),
     "tension_tv_n_per_s": ("N/s", "Σ_k Σ_cables |ΔT_cmd| / duration (chattering)"),
     "tension_hf_fraction": ("1", f"share of commanded-tension power above {HF_CUTOFF_HZ} Hz"),
     "tension_min_n": ("N", "smallest applied tension"),
     "tension_max_n": ("N", "largest applied tension"),
     "saturation_fraction": ("1", "share of tension commands at a bound"),
-    "infeasible_fraction": ("1", "share of steps whose force allocation was infeasible"),
+    "infeasible_fraction": ("1", "share of steps whose reference wrench margin is < 0 (physics)"),
+    "clipped_fraction": ("1", "share of steps the controller's demand was clipped (saturated)"),
     "cable_energy_j": ("J", "∫ Σ_k |T_k L̇_k| dt"),
-    "failure_rate": ("1", "episode terminated early (left the frame, fell, strayed 2 m)"),
+    "failure_rate": ("1", "episode terminated early (left the frame, fell, strayed 2 m, blew up)"),
     "return": ("1", "sum of rewards"),
 }
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)  # arrays: compared by identity
 class EpisodeTrace:
-    """Time series of one episode, steps first (K steps)."""
+    """Time series of one episode, steps first (K steps lived)."""
 
     dt: float  # s
     error: np.ndarray  # (K, 3) q_ref − q, m
@@ -63,12 +105,14 @@ class EpisodeTrace:
     tensions_cmd: np.ndarray  # (K, 4) commanded, N
     previous_cmd: np.ndarray  # (4,) command in force before the first step, N
     length_rates: np.ndarray  # (K, 4) L̇ = J q̇, m/s
-    infeasible: np.ndarray  # (K,) bool
+    reference_margin: np.ndarray  # (≥ K,) capacity margin of the reference wrench, N
+    saturated: np.ndarray  # (K,) bool, the controller's command was clipped
     rewards: np.ndarray  # (K,)
     failed: bool
     tension_min: float  # the plant's bounds, N
-    tension_max: float
+    tension_max: float  # N
     total_steps: int = 0  # the scenario's length in steps (0: the steps taken)
+    initial_error: np.ndarray | None = None  # (3,) error at reset, m (held if step 1 blew up)
 
 
 def settling_time(err_norm: np.ndarray, dt: float, band: float = SETTLING_BAND_M) -> float:
@@ -77,6 +121,35 @@ def settling_time(err_norm: np.ndarray, dt: float, band: float = SETTLING_BAND_M
     if outside.size == 0:
         return 0.0
     return float((outside[-1] + 1) * dt)
+
+
+def rmse_after_reach(err_norm: np.ndarray, band: float = SETTLING_BAND_M) -> float:
+    """RMS of ‖e‖ over the steps after the last one outside ``band``.
+
+    An episode whose last step is outside the band never reached: its whole-episode RMS
+    is returned, so not reaching is never scored better than reaching late.
+    """
+    outside = np.flatnonzero(err_norm > band)
+    after = err_norm[outside[-1] + 1 :] if outside.size else err_norm
+    if after.size == 0:
+        after = err_norm
+    return float(np.sqrt(np.mean(after**2)))
+
+
+def recovery_time(
+    err_norm: np.ndarray, margin: np.ndarray, dt: float, band: float = RECOVERY_BAND_M
+) -> float:
+    """Time from the end of the last negative-margin stretch until ‖e‖ ≤ band for good.
+
+    With t_k = k dt: t_clear is t_j of the last step j whose reference margin is < 0 (0 if
+    none), t_back is t_k of the last step k with ‖e‖ > band (0 if none). The recovery
+    time is max(0, t_back − t_clear): 0 when the error is back within the band by the
+    time the wind becomes holdable again (or never left it), and censored at the end of
+    the episode, t_K − t_clear, when the error never comes back.
+    """
+    negative = np.flatnonzero(~(np.asarray(margin) >= 0.0))  # NaN counts as infeasible
+    t_clear = float((negative[-1] + 1) * dt) if negative.size else 0.0
+    return max(0.0, settling_time(err_norm, dt, band) - t_clear)
 
 
 def high_frequency_fraction(signal: np.ndarray, dt: float, cutoff: float = HF_CUTOFF_HZ) -> float:
@@ -99,13 +172,68 @@ def _held(x: np.ndarray, length: int) -> np.ndarray:
     return np.concatenate([x, np.repeat(x[-1:], length - len(x), axis=0)])
 
 
+def _forward_filled(x: np.ndarray, first: np.ndarray) -> tuple[np.ndarray, bool]:
+    """``x`` with each non-finite row replaced by the last finite one (``first`` before any).
+
+    Returns the filled array and whether anything was replaced.
+    """
+    x = np.asarray(x, dtype=float)
+    bad = ~np.isfinite(x.reshape(len(x), -1)).all(axis=1)
+    if not bad.any():
+        return x, False
+    good = np.where(~bad, np.arange(len(x)), -1)
+    last_good = np.maximum.accumulate(good)  # index of the last finite row so far, −1 if none
+    padded = np.concatenate([np.asarray(first, dtype=float).reshape(1, *x.shape[1:]), x])
+    return padded[last_good + 1], True
+
+
+def finite_trace(tr: EpisodeTrace) -> EpisodeTrace:
+    """``tr`` with every non-finite sample replaced by the last finite one.
+
+    A blown-up episode (the state or the tensions went to inf or NaN) is marked failed:
+    from the blow-up on it holds its last finite error, as a failed episode does. Before
+    the first finite sample the error at reset (``initial_error``), zero velocity error,
+    zero cable rates and the command in force before the first step are held.
+
+    Raises:
+        ValueError: a blow-up at the first step of a trace without ``initial_error``.
+    """
+    first_error = tr.initial_error
+    if first_error is None:
+        if len(tr.error) and not np.isfinite(tr.error[0]).all():
+            raise ValueError("the first step is not finite and the trace has no initial_error")
+        first_error = np.zeros(3)
+    fields = {
+        "error": first_error,
+        "velocity_error": np.zeros(3),
+        "tensions": tr.previous_cmd,
+        "tensions_cmd": tr.previous_cmd,
+        "length_rates": np.zeros(4),
+        "rewards": np.zeros(1),
+    }
+    changed, blew_up = {}, False
+    for name, first in fields.items():
+        value, replaced = _forward_filled(getattr(tr, name), first)
+        if replaced:
+            changed[name] = value.reshape(getattr(tr, name).shape)
+            blew_up = True
+    if not blew_up:
+        return tr
+    return replace(tr, failed=True, **changed)
+
+
 def episode_metrics(tr: EpisodeTrace) -> dict[str, float]:
-    """All metrics of :data:`METRICS` for one episode."""
+    """All metrics of :data:`METRICS` for one episode (after :func:`finite_trace`)."""
+    tr = finite_trace(tr)
     dt = tr.dt
-    duration = len(tr.error) * dt  # lived
-    scored = max(tr.total_steps, len(tr.error)) if tr.failed else len(tr.error)
+    lived = len(tr.error)
+    duration = lived * dt
+    scored = max(tr.total_steps, lived) if tr.failed else lived
     error = _held(tr.error, scored)
     velocity_error = _held(tr.velocity_error, scored)
+    # The audit's margin covers the whole scenario; the env's covers the steps lived, and
+    # is held like the error when the episode ended early.
+    margin = _held(np.asarray(tr.reference_margin, dtype=float), scored)[:scored]
     t = dt * np.arange(1, scored + 1)
     norm = np.linalg.norm(error, axis=1)
     cmd = np.vstack([tr.previous_cmd[None], tr.tensions_cmd])
@@ -122,16 +250,27 @@ def episode_metrics(tr: EpisodeTrace) -> dict[str, float]:
         "itae_m_s2": float((t * norm).sum() * dt),
         "vel_rmse_m_s": float(np.sqrt(np.mean(np.sum(velocity_error**2, axis=1)))),
         "settling_time_s": settling_time(norm, dt),
+        "rmse_after_reach_m": rmse_after_reach(norm),
+        "time_beyond_10cm_s": float(np.count_nonzero(norm > RECOVERY_BAND_M) * dt),
+        "recovery_time_s": recovery_time(norm, margin, dt),
         "tension_tv_n_per_s": float(np.abs(np.diff(cmd, axis=0)).sum() / duration),
         "tension_hf_fraction": high_frequency_fraction(tr.tensions_cmd, dt),
         "tension_min_n": float(tr.tensions.min()),
         "tension_max_n": float(tr.tensions.max()),
         "saturation_fraction": float(at_bound.mean()),
-        "infeasible_fraction": float(np.mean(tr.infeasible)),
+        "infeasible_fraction": float(np.mean(~(margin[:lived] >= 0.0))),
+        "clipped_fraction": float(np.mean(np.asarray(tr.saturated, dtype=bool))),
         "cable_energy_j": float(np.abs(tr.tensions * tr.length_rates).sum() * dt),
         "failure_rate": float(tr.failed),
         "return": float(tr.rewards.sum()),
     }
+
+
+def check_finite(metrics: Mapping[str, float], scenario: str, seed: int) -> None:
+    """Raise a one-line error naming the scenario, seed and metric of a non-finite value."""
+    for name, value in metrics.items():
+        if not math.isfinite(value):
+            raise ValueError(f"scenario {scenario!r} seed {seed}: metric {name} is {value}")
 
 
 def bootstrap_ci(
@@ -147,18 +286,26 @@ def bootstrap_ci(
     return float(lo), float(hi)
 
 
-def aggregate(per_episode: list[dict[str, float]], seed: int = 0) -> dict[str, dict]:
+def aggregate(
+    per_episode: Sequence[Mapping[str, float]],
+    seed: int = 0,
+    labels: Sequence[str] | None = None,
+) -> dict[str, dict]:
     """Mean, std (ddof 1; 0 for one episode) and 95 % bootstrap interval per metric.
 
     The bootstrap uses its own fixed seed, so the same episodes give the same interval.
+    ``labels`` (one per episode, e.g. ``"scenario 'paper' seed 3"``) name the episode of
+    a non-finite value in the error.
     """
     rng = np.random.default_rng(seed)
     out = {}
     for name in METRICS:
         values = np.array([m[name] for m in per_episode], dtype=float)
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            where = labels[bad[0]] if labels is not None else f"episode {bad[0]}"
+            raise ValueError(f"{where}: metric {name} is {values[bad[0]]}")
         std = float(values.std(ddof=1)) if len(values) > 1 else 0.0
         lo, hi = bootstrap_ci(values, rng)
         out[name] = {"mean": float(values.mean()), "std": std, "ci95": [lo, hi]}
-        if not all(math.isfinite(x) for x in (out[name]["mean"], std, lo, hi)):
-            raise ValueError(f"metric {name} is not finite")
     return out

@@ -1,7 +1,13 @@
-"""Tables, result files, the leaderboard and figures of the evaluator.
+"""Tables, result files and the leaderboard of the evaluator (figures: :mod:`.figures`).
 
-Files are written atomically (a temporary file in the same folder, then a rename), so
-an interrupted run leaves the previous results intact and never a truncated file.
+The leaderboard is one document (:func:`leaderboard_doc`, the ``leaderboard.json``
+layout of ``DESIGN.md`` §9) and its Markdown and CSV views are rendered from it alone,
+so the three files cannot disagree.
+
+Files are written through :mod:`cable_env.bench.files` (a temporary file in the target's
+folder, then a rename; through symlinks, devices in place, the usual mode), so an
+interrupted run leaves the previous results intact and never a truncated file, and the
+leaderboard's three files change together.
 """
 
 from __future__ import annotations
@@ -9,22 +15,22 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 import platform
 import subprocess
-import tempfile
 from collections.abc import Mapping, Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from cable_env.bench.metrics import METRICS
+from cable_env.bench import files, scoring
+from cable_env.bench.figures import plot_pareto, plot_scenario
 
 __all__ = [
     "format_table",
-    "leaderboard_rows",
+    "leaderboard_doc",
+    "plot_pareto",
+    "plot_scenario",
+    "results_from_leaderboard",
     "run_meta",
     "write_atomic",
     "write_leaderboard",
@@ -38,23 +44,15 @@ TABLE_COLUMNS = (
     ("tension_tv_n_per_s", "TV [N/s]", 1.0),
     ("tension_hf_fraction", "HF >5 Hz", 1.0),
     ("infeasible_fraction", "infeasible", 1.0),
+    ("clipped_fraction", "clipped", 1.0),
     ("failure_rate", "failures", 1.0),
 )
 PACKAGES = ("numpy", "scipy", "numba", "gymnasium", "stable-baselines3", "torch", "matplotlib")
 
 
-def write_atomic(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+def write_atomic(path: str | Path, text: str | bytes) -> Path:
+    """Write ``text`` to ``path`` atomically (see :func:`cable_env.bench.files.write_atomic`)."""
+    return files.write_atomic(path, text)
 
 
 def git_sha() -> str:
@@ -96,201 +94,312 @@ def _cell(stats: Mapping[str, Any], scale: float) -> str:
     return f"{mean:.1f}"
 
 
+def _aligned(headers: list[str], rows: list[list[str]]) -> str:
+    widths = [max(len(str(r[i])) for r in [headers, *rows]) for i in range(len(headers))]
+
+    def line(cells: list[str]) -> str:
+        return "  ".join(
+            c.ljust(w) if i < 2 else c.rjust(w)
+            for i, (c, w) in enumerate(zip(cells, widths, strict=True))
+        )
+
+    return "\n".join([line(headers), "  ".join("-" * w for w in widths), *map(line, rows)])
+
+
 def format_table(result: Mapping[str, Any]) -> str:
     """Plain-text table of one policy's result: a row per scenario and the overall row."""
-    headers = ["scenario", *[h for _, h, _ in TABLE_COLUMNS]]
+    headers = ["scenario", "track", *[h for _, h, _ in TABLE_COLUMNS]]
     rows = []
-    for name, entry in result["scenarios"].items():
-        rows.append([name, *[_cell(entry["metrics"][m], s) for m, _, s in TABLE_COLUMNS]])
-    rows.append(["overall", *[_cell(result["overall"][m], s) for m, _, s in TABLE_COLUMNS]])
-    widths = [max(len(str(r[i])) for r in [headers, *rows]) for i in range(len(headers))]
-    lines = [
-        "  ".join(
-            h.ljust(w) if i == 0 else h.rjust(w)
-            for i, (h, w) in enumerate(zip(headers, widths, strict=True))
-        )
-    ]
-    lines.append("  ".join("-" * w for w in widths))
-    for r in rows:
-        lines.append(
-            "  ".join(
-                c.ljust(w) if i == 0 else c.rjust(w)
-                for i, (c, w) in enumerate(zip(r, widths, strict=True))
-            )
-        )
-    return "\n".join(lines)
+    for name, stats in result["per_scenario"].items():
+        track = result["scenarios"][name].get("track") or "-"
+        rows.append([name, track, *[_cell(stats[m], s) for m, _, s in TABLE_COLUMNS]])
+    rows.append(["overall", "", *[_cell(result["overall"][m], s) for m, _, s in TABLE_COLUMNS]])
+    return _aligned(headers, rows)
 
 
-def leaderboard_rows(results: Mapping[str, Mapping[str, Any]]) -> list[dict[str, Any]]:
-    """One row per policy, ranked by mean RMSE over all episodes (ties: lower TV first)."""
-    rows = []
+# ------------------------------------------------------------------ leaderboard
+def leaderboard_doc(
+    results: Mapping[str, Mapping[str, Any]], meta: Mapping[str, Any], seed: int = 0
+) -> dict[str, Any]:
+    """The leaderboard's data (the ``leaderboard.json`` layout of ``DESIGN.md`` §9).
+
+    Args:
+        results: ``{policy: result}``, each result in the layout of
+            :func:`cable_env.bench.evaluation.evaluate` plus ``privileged`` (and
+            ``provenance`` for a user's policy), all on the same scenarios and seeds.
+        meta: provenance (:func:`run_meta` plus wall time and the like).
+        seed: of the bootstrap intervals.
+
+    Returns:
+        ``{"meta", "scenarios": {name: {track, audit, scenario_hash, episodes, seeds}},
+        "policies": {name: {privileged, provenance, tracks, per_scenario, per_seed,
+        overall, episodes}}, "ranking": {track: [policy, ...]}}``; ``tracks`` come from
+        :func:`cable_env.bench.scoring.track_scores`.
+
+    Raises:
+        ValueError: no results, or results on different scenarios, tracks or seeds.
+    """
+    if not results:
+        raise ValueError("the leaderboard needs at least one policy")
+    first_name, first = next(iter(results.items()))
+    scenarios = {name: dict(entry) for name, entry in first["scenarios"].items()}
     for policy, res in results.items():
-        overall = res["overall"]
-        row = {"policy": policy, "privileged": bool(res.get("privileged", False))}
-        for m in METRICS:
-            row[m] = overall[m]["mean"]
-        row["rmse_ci95"] = overall["rmse_m"]["ci95"]
-        row["per_scenario_rmse_m"] = {
-            s: e["metrics"]["rmse_m"]["mean"] for s, e in res["scenarios"].items()
+        same = {n: (e["track"], e["seeds"]) for n, e in res["scenarios"].items()}
+        if same != {n: (e["track"], e["seeds"]) for n, e in scenarios.items()}:
+            raise ValueError(
+                f"policy {policy!r} was scored on other scenarios, tracks or seeds "
+                f"than {first_name!r}"
+            )
+    privileged = {p: bool(r.get("privileged", False)) for p, r in results.items()}
+    tracks = scoring.track_scores(
+        {p: r["per_seed"] for p, r in results.items()},
+        {n: e["track"] for n, e in scenarios.items()},
+        privileged,
+        seed=seed,
+    )
+    policies = {}
+    for p, res in results.items():
+        policies[p] = {
+            "privileged": privileged[p],
+            "provenance": res.get("provenance"),
+            "tracks": tracks[p],
+            "per_scenario": res["per_scenario"],
+            "per_seed": res["per_seed"],
+            "overall": res["overall"],
+            "episodes": res["episodes"],
         }
-        row["per_scenario_tv_n_per_s"] = {
-            s: e["metrics"]["tension_tv_n_per_s"]["mean"] for s, e in res["scenarios"].items()
-        }
-        rows.append(row)
-    rows.sort(key=lambda r: (r["rmse_m"], r["tension_tv_n_per_s"]))
-    for rank, row in enumerate(rows, start=1):
-        row["rank"] = rank
-    return rows
+    ranking = {t: _ordered(policies, t) for t in scoring.TRACKS}
+    doc_meta = {
+        **dict(meta),
+        "reference": scoring.REFERENCE,
+        "baseline": scoring.BASELINE,
+        "bootstrap": {"resamples": scoring.RESAMPLES, "level": scoring.LEVEL, "seed": seed},
+    }
+    return {"meta": doc_meta, "scenarios": scenarios, "policies": policies, "ranking": ranking}
 
 
-def _markdown(rows: list[dict[str, Any]], meta: Mapping[str, Any], episodes: int) -> str:
+def results_from_leaderboard(doc: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+    """The per-policy results a ``leaderboard.json`` was made from (to extend or merge it)."""
+    out = {}
+    for p, entry in doc["policies"].items():
+        out[p] = {
+            "policy": p,
+            "privileged": entry["privileged"],
+            "scenarios": {n: dict(e) for n, e in doc["scenarios"].items()},
+            "per_scenario": entry["per_scenario"],
+            "per_seed": entry["per_seed"],
+            "overall": entry["overall"],
+            "episodes": entry["episodes"],
+        }
+        if entry.get("provenance") is not None:
+            out[p]["provenance"] = entry["provenance"]
+    return out
+
+
+def _ordered(policies: Mapping[str, Mapping[str, Any]], track: str) -> list[str]:
+    """Policies by their rank in ``track`` (unranked last), ties by name."""
+
+    def key(p: str) -> tuple[float, str]:
+        rank = policies[p]["tracks"][track]["rank"]
+        return (float("inf") if rank is None else rank, p)
+
+    return sorted(policies, key=key)
+
+
+def _num(x: float | None, fmt: str, scale: float = 1.0) -> str:
+    return "—" if x is None else format(scale * x, fmt)
+
+
+def _with_ci(x: float | None, ci: Sequence[float] | None, fmt: str, scale: float = 1.0) -> str:
+    if x is None:
+        return "—"
+    return f"{_num(x, fmt, scale)} ({_num(ci[0], fmt, scale)}–{_num(ci[1], fmt, scale)})"
+
+
+# Markdown and CSV columns per track: header, key, key of its 95 % interval, format, scale.
+MD_COLUMNS = {
+    "tracking": (
+        ("RMSE ratio to msmc (95 % CI)", "rmse_ratio_gmean", "rmse_ratio_ci95", "#.3g", 1.0),
+        ("TV ratio to msmc (95 % CI)", "tv_ratio_gmean", "tv_ratio_ci95", "#.3g", 1.0),
+        ("score IQM (95 % CI)", "score_iqm", "score_iqm_ci95", ".1f", 1.0),
+        (
+            "P(better than msmc) (95 % CI)",
+            "prob_improvement",
+            "prob_improvement_ci95",
+            ".2f",
+            1.0,
+        ),
+    ),
+    "reaching": (
+        ("reach time [s] (95 % CI)", "reach_time_s", "reach_time_s_ci95", "#.3g", 1.0),
+        (
+            "RMSE after reach [mm] (95 % CI)",
+            "rmse_after_reach_m",
+            "rmse_after_reach_m_ci95",
+            "#.3g",
+            1000.0,
+        ),
+    ),
+    "survival": (
+        ("failure rate (95 % CI)", "failure_rate", "failure_rate_ci95", ".2f", 1.0),
+        ("max excursion [mm] (95 % CI)", "max_excursion_m", "max_excursion_m_ci95", ".0f", 1000.0),
+        (
+            "time beyond 10 cm [s] (95 % CI)",
+            "time_beyond_10cm_s",
+            "time_beyond_10cm_s_ci95",
+            ".2f",
+            1.0,
+        ),
+        ("recovery time [s] (95 % CI)", "recovery_time_s", "recovery_time_s_ci95", ".2f", 1.0),
+    ),
+}
+TRACK_TITLES = {
+    "tracking": "Tracking track: feasible references, starting on them. Headline: the "
+    "geometric mean over (scenario, seed) of the RMSE ratio to msmc on the same seed",
+    "reaching": "Reaching track: feasible references, starting off them. Headline: the "
+    "reach time (into 5 cm for good), then the RMSE after it",
+    "survival": "Survival track: some seed's reference needs more than the cables can give. "
+    "Headline: the failure rate, then the max excursion",
+}
+
+
+def _markdown(doc: Mapping[str, Any]) -> str:
+    meta, scenarios, policies = doc["meta"], doc["scenarios"], doc["policies"]
     out = io.StringIO()
     seeds = " ".join(str(s) for s in meta["seeds"])
-    names = ", ".join(meta.get("scenarios", []))
-    out.write(
-        f"Scenarios: {names}. Seeds {seeds}, {episodes} episodes per policy, "
-        f"{meta.get('preset', 'tuned')} gains; git {meta['git_sha'][:10]}.\n\n"
+    counts = ", ".join(
+        f"{sum(e['track'] == t for e in scenarios.values())} {t}" for t in scoring.TRACKS
     )
+    episodes = next(iter(policies.values()))["episodes"]
     out.write(
-        "| rank | policy | RMSE [mm] (95 % CI) | max err [mm] | TV [N/s] | HF >5 Hz "
-        "| infeasible | failures | energy [kJ] |\n"
+        f"{len(scenarios)} scenarios ({counts}), seeds {seeds}, {episodes} episodes per "
+        f"policy, {meta.get('preset', 'tuned')} gains; git {str(meta['git_sha'])[:10]}. "
+        "Tracks are assigned by the audit of each scenario (below), never by hand; "
+        "intervals are 95 % stratified bootstrap intervals (seeds resampled within each "
+        "scenario). Ranks: by the first column; values equal to three significant digits "
+        "are ordered by the second column, and policies equal in both share a rank.\n"
     )
-    out.write("|---:|---|---:|---:|---:|---:|---:|---:|---:|\n")
-    for r in rows:
-        lo, hi = r["rmse_ci95"]
+    privileged_any = any(p["privileged"] for p in policies.values())
+    for track in scoring.TRACKS:
+        names = [s for s, e in scenarios.items() if e["track"] == track]
+        out.write(f"\n## {TRACK_TITLES[track]}\n\n")
+        if not names:
+            out.write("No scenario of this run is in this track.\n")
+            continue
+        out.write(f"Scenarios: {', '.join(names)}.\n\n")
+        columns = MD_COLUMNS[track]
+        out.write("| rank | policy | " + " | ".join(c[0] for c in columns) + " |\n")
+        out.write("|---:|---|" + "---:|" * len(columns) + "\n")
+        for p in doc["ranking"][track]:
+            entry = policies[p]["tracks"][track]
+            cells = [_with_ci(entry[k], entry[c], f, s) for _, k, c, f, s in columns]
+            rank = "—" if entry["rank"] is None else str(entry["rank"])
+            marker = " †" if policies[p]["privileged"] else ""
+            out.write(f"| {rank} | {p}{marker} | " + " | ".join(cells) + " |\n")
+        if track == "tracking":
+            out.write(
+                "\nscore: 100 (RMSE_smc − RMSE) / (RMSE_smc − RMSE of the best privileged "
+                "policy), per (scenario, seed), interquartile mean. P(better than msmc): per "
+                "scenario the chance that a random episode beats a random msmc episode on "
+                "RMSE (ties ½), averaged over scenarios. Figure: `pareto.png`.\n"
+            )
+    if privileged_any:
         out.write(
-            f"| {r['rank']} | {r['policy']}{' †' if r['privileged'] else ''} "
-            f"| {1000 * r['rmse_m']:.1f} ({1000 * lo:.1f}–"
-            f"{1000 * hi:.1f}) | {1000 * r['max_error_m']:.0f} | {r['tension_tv_n_per_s']:.0f} "
-            f"| {r['tension_hf_fraction']:.3f} | {r['infeasible_fraction']:.3f} "
-            f"| {r['failure_rate']:.2f} | {r['cable_energy_j'] / 1000:.2f} |\n"
+            "\n† privileged: reads the true wind force (or the true plant), an upper bound "
+            "rather than a controller.\n"
         )
-    if any(r["privileged"] for r in rows):
+    out.write("\n## Audit: the reference's capacity margin (no controller involved)\n\n")
+    out.write("| scenario | track | min margin [N] | infeasible fraction |\n")
+    out.write("|---|---|---:|---:|\n")
+    for name, e in scenarios.items():
+        a = e["audit"]
         out.write(
-            "\n† privileged: reads the true wind force, an upper bound rather than a controller.\n"
+            f"| {name} | {e['track']} | {a['min_margin_n']:.1f} "
+            f"| {a['infeasible_fraction']:.3f} |\n"
         )
-    for title, key, scale, digits in (
-        ("RMSE [mm]", "per_scenario_rmse_m", 1000.0, 1),
-        ("Tension total variation [N/s]", "per_scenario_tv_n_per_s", 1.0, 0),
+    order = doc["ranking"]["tracking"]
+    for title, metric, scale, digits in (
+        ("RMSE [mm]", "rmse_m", 1000.0, 1),
+        ("Tension total variation [N/s]", "tension_tv_n_per_s", 1.0, 0),
+        ("Max error [mm]", "max_error_m", 1000.0, 0),
+        ("Failure rate", "failure_rate", 1.0, 2),
     ):
-        out.write(f"\n{title} per scenario:\n\n")
-        out.write("| scenario | " + " | ".join(r["policy"] for r in rows) + " |\n")
-        out.write("|---|" + "---:|" * len(rows) + "\n")
-        for s in rows[0][key] if rows else []:
-            cells = " | ".join(f"{scale * r[key][s]:.{digits}f}" for r in rows)
-            out.write(f"| {s} | {cells} |\n")
+        out.write(f"\n## {title} per scenario (mean over seeds)\n\n")
+        out.write("| scenario | track | " + " | ".join(order) + " |\n")
+        out.write("|---|---|" + "---:|" * len(order) + "\n")
+        for name, e in scenarios.items():
+            cells = " | ".join(
+                f"{scale * policies[p]['per_scenario'][name][metric]['mean']:.{digits}f}"
+                for p in order
+            )
+            out.write(f"| {name} | {e['track']} | {cells} |\n")
     return out.getvalue()
 
 
-def _csv(rows: list[dict[str, Any]]) -> str:
+def csv_fields(doc: Mapping[str, Any]) -> list[str]:
+    """Columns of ``leaderboard.csv``: per track its rank, headlines and their intervals."""
+    fields = ["policy", "privileged"]
+    for track, columns in MD_COLUMNS.items():
+        fields.append(f"{track}.rank")
+        for _, key, _, _, _ in columns:
+            fields += [f"{track}.{key}", f"{track}.{key}.lo", f"{track}.{key}.hi"]
+    fields += [f"rmse_m[{s}]" for s in doc["scenarios"]]
+    fields += [f"tension_tv_n_per_s[{s}]" for s in doc["scenarios"]]
+    return fields
+
+
+def _csv(doc: Mapping[str, Any]) -> str:
     out = io.StringIO()
-    scenarios = list(rows[0]["per_scenario_rmse_m"]) if rows else []
-    fields = ["rank", "policy", *METRICS, *[f"rmse_m[{s}]" for s in scenarios]]
     writer = csv.writer(out, lineterminator="\n")
-    writer.writerow(fields)
-    for r in rows:
-        writer.writerow(
-            [
-                r["rank"],
-                r["policy"],
-                *[repr(float(r[m])) for m in METRICS],
-                *[repr(float(r["per_scenario_rmse_m"][s])) for s in scenarios],
-            ]
-        )
+    writer.writerow(csv_fields(doc))
+
+    def value(x: Any) -> str:
+        return "" if x is None else repr(float(x))
+
+    for p in doc["ranking"]["tracking"]:
+        entry = doc["policies"][p]
+        row = [p, str(entry["privileged"]).lower()]
+        for track, columns in MD_COLUMNS.items():
+            t = entry["tracks"][track]
+            row.append("" if t["rank"] is None else str(t["rank"]))
+            for _, key, ci_key, _, _ in columns:
+                ci = t[ci_key] or (None, None)
+                row += [value(t[key]), value(ci[0]), value(ci[1])]
+        row += [value(entry["per_scenario"][s]["rmse_m"]["mean"]) for s in doc["scenarios"]]
+        row += [
+            value(entry["per_scenario"][s]["tension_tv_n_per_s"]["mean"]) for s in doc["scenarios"]
+        ]
+        writer.writerow(row)
     return out.getvalue()
 
 
 def write_leaderboard(
-    out_dir: str | Path, results: Mapping[str, Mapping[str, Any]], meta: Mapping[str, Any]
+    out_dir: str | Path,
+    results: Mapping[str, Mapping[str, Any]],
+    meta: Mapping[str, Any],
+    *,
+    doc: Mapping[str, Any] | None = None,
 ) -> list[Path]:
-    """Write leaderboard.md, .csv and .json into ``out_dir``; returns the paths."""
-    out_dir = Path(out_dir)
-    rows = leaderboard_rows(results)
-    episodes = next(iter(results.values()))["episodes"] if results else 0
-    doc = {"meta": dict(meta), "ranking": rows, "results": results}
-    paths = [out_dir / "leaderboard.md", out_dir / "leaderboard.csv", out_dir / "leaderboard.json"]
-    texts = [_markdown(rows, meta, episodes), _csv(rows), json.dumps(doc, indent=2) + "\n"]
-    for path, text in zip(paths, texts, strict=True):
-        write_atomic(path, text)
-    return paths
+    """Write leaderboard.md, .csv, .json and pareto.png into ``out_dir``; returns the paths.
 
-
-# ------------------------------------------------------------------------- figures
-def plot_scenario(out_dir: str | Path, scenario: str, records: Mapping[str, Any]) -> list[Path]:
-    """The paper-style figures of one scenario from recorded runs of several policies.
-
-    ``records`` maps a policy name to the ``Rollout.record`` of its first seed (arrays of
-    shape (steps, N, ...), robot 0 is drawn). Writes wind, position and velocity tracking
-    per axis (desired vs each policy), tensions and the 3-D path.
+    The three text files are views of one :func:`leaderboard_doc` (``doc``, if already
+    made from ``results`` and ``meta``) and are replaced together; the figure is
+    written just before them.
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    from matplotlib.figure import Figure
-
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    paths = []
-
-    def save(fig: Figure, stem: str) -> None:
-        path = out_dir / f"{stem}_{scenario}.png"
-        fd, tmp = tempfile.mkstemp(dir=out_dir, prefix=f".{path.name}.", suffix=".png")
-        os.close(fd)
-        try:
-            fig.savefig(tmp, dpi=110)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        paths.append(path)
-
-    first = next(iter(records.values()))
-    t = first["t"][:, 0]
-    fig = Figure(figsize=(8, 3.2), layout="constrained")
-    ax = fig.add_subplot()
-    ax.plot(t, first["wind_speed"][:, 0], label="V(t) along the heading")
-    ax.plot(
-        t,
-        np.linalg.norm(first["wind_velocity"][:, 0], axis=1),
-        lw=0.8,
-        label="‖V_w‖ with turbulence",
+    doc = leaderboard_doc(results, meta) if doc is None else doc
+    pareto = plot_pareto(
+        out_dir / "pareto.png",
+        {
+            p: {**e["tracks"]["tracking"], "privileged": e["privileged"]}
+            for p, e in doc["policies"].items()
+        },
     )
-    ax.set(xlabel="t [s]", ylabel="wind speed [m/s]", title=f"wind: {scenario}")
-    ax.legend()
-    save(fig, "wind")
-
-    for key, ref_key, label, stem in (
-        ("q", "q_ref", "position [m]", "tracking_position"),
-        ("qd", "qd_ref", "velocity [m/s]", "tracking_velocity"),
-    ):
-        fig = Figure(figsize=(8, 7), layout="constrained")
-        axes = fig.subplots(3, 1, sharex=True)
-        for j, axis in enumerate("xyz"):
-            axes[j].plot(t, first[ref_key][:, 0, j], "k--", lw=1.2, label="desired")
-            for name, rec in records.items():
-                axes[j].plot(rec["t"][:, 0], rec[key][:, 0, j], lw=1, label=name)
-            axes[j].set_ylabel(f"{axis} {label}")
-        axes[0].legend(ncol=len(records) + 1, fontsize=8)
-        axes[-1].set_xlabel("t [s]")
-        fig.suptitle(f"{label.split()[0]} tracking: {scenario}")
-        save(fig, stem)
-
-    fig = Figure(figsize=(8, 3.0 * len(records)), layout="constrained")
-    axes = np.atleast_1d(fig.subplots(len(records), 1, sharex=True))
-    for ax, (name, rec) in zip(axes, records.items(), strict=True):
-        for k in range(4):
-            ax.plot(rec["t"][:, 0], rec["tensions_cmd"][:, 0, k], lw=0.7, label=f"T{k + 1} cmd")
-        ax.set(ylabel="tension [N]", title=name)
-    axes[0].legend(ncol=4, fontsize=8)
-    axes[-1].set_xlabel("t [s]")
-    save(fig, "tensions")
-
-    fig = Figure(figsize=(7, 5.5), layout="constrained")
-    ax = fig.add_subplot(projection="3d")
-    ax.plot(*first["q_ref"][:, 0].T, "k--", lw=1, label="desired")
-    for name, rec in records.items():
-        ax.plot(*rec["q"][:, 0].T, lw=1, label=name)
-    ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]", title=f"path: {scenario}")
-    ax.legend(fontsize=8)
-    save(fig, "path3d")
-    return paths
+    texts = {
+        out_dir / "leaderboard.md": _markdown(doc),
+        out_dir / "leaderboard.csv": _csv(doc),
+        out_dir / "leaderboard.json": json.dumps(doc, indent=2) + "\n",
+    }
+    # The three views of one result change together (a Ctrl-C cannot split them).
+    files.write_together(texts)
+    return [*texts, *([pareto] if pareto is not None else [])]

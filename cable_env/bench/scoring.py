@@ -1,0 +1,332 @@
+"""Aggregates over scenarios that no single scenario dominates, with stratified intervals.
+
+A mean over tasks is made by its outliers (Agarwal et al. 2021, "Deep RL at the edge of
+the statistical precipice"; the rliable library). So the headline of each track (§9) is
+built from per-(scenario, seed) quantities that are comparable across scenarios:
+
+- ``rmse_ratio``: RMSE of the policy / RMSE of ``msmc`` on the same scenario and seed,
+  aggregated as a geometric mean (a ratio of 2 and one of ½ cancel);
+- ``tv_ratio``: the same for the tension total variation (the price paid in chattering);
+- ``score``: 100 (RMSE_smc − RMSE) / (RMSE_smc − RMSE_best-privileged), 0 at classical
+  SMC and 100 at the best privileged policy of that (scenario, seed), aggregated as an
+  interquartile mean (IQM: the mean of the middle 50 %, robust to a few wild episodes).
+  A (scenario, seed) where no privileged policy beats ``smc`` has no scale and is left
+  out of the score;
+- ``prob_improvement``: per scenario, the probability that a random episode of the
+  policy has a lower RMSE than a random episode of ``msmc`` (ties count ½; the
+  Mann-Whitney statistic), averaged over scenarios.
+
+Reaching and survival headlines are means of per-scenario means of their per-episode
+metrics (each scenario weighs the same).
+
+Every interval is a 95 % percentile interval of :func:`stratified_bootstrap`, which
+resamples seeds with replacement *within* each scenario (never across: a scenario keeps
+its number of episodes in every resample) and applies the same resampled seeds to every
+array of that scenario, so paired quantities stay paired. The bootstrap is seeded: the
+same inputs give the same intervals. rliable itself is not used (it does not import with
+pandas 3); the statistics are a few lines of NumPy and SciPy each.
+
+Ranking within a track (:func:`rank`): by the headline, lower first; headlines equal to
+three significant digits (the precision of the ratios in the tables) are ordered by the
+secondary metric (the TV ratio for tracking, the RMSE after reach for reaching, the max
+excursion for survival); policies equal in both, to three significant digits, share a
+rank (competition ranking: 1, 1, 3) and are listed by name. A policy without a headline (its reference was not run) is not ranked.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+__all__ = [
+    "BASELINE",
+    "REFERENCE",
+    "TRACKS",
+    "gmean",
+    "iqm",
+    "leave_one_out",
+    "leave_one_out_from_leaderboard",
+    "mean_of_means",
+    "normalised_scores",
+    "probability_of_improvement",
+    "rank",
+    "stratified_bootstrap",
+    "track_scores",
+]
+
+TRACKS = ("tracking", "reaching", "survival")
+REFERENCE = "msmc"  # ratios and the probability of improvement are against this policy
+BASELINE = "smc"  # score 0 of the normalised score (the paper's classical comparison)
+RESAMPLES = 2000
+LEVEL = 0.95
+RANK_DIGITS = 3  # significant digits of a headline in the tables; equal there = a tie
+
+Strata = Sequence[np.ndarray]  # one array per scenario, seeds on axis 0
+
+
+# ------------------------------------------------------------ pure aggregates
+# Each takes the strata (one array per scenario) with the seeds on the last axis (the
+# second-to-last for (seed, 2) pairs) and reduces them like a NumPy reduction: leading
+# axes are kept, so the bootstrap evaluates all its resamples in one call.
+def _result(x: np.ndarray) -> Any:
+    return float(x) if np.ndim(x) == 0 else x
+
+
+def _pooled(strata: Strata) -> np.ndarray:
+    return np.concatenate([np.asarray(s, dtype=float) for s in strata], axis=-1)
+
+
+def gmean(strata: Strata) -> Any:
+    """Geometric mean of every value of every scenario (values > 0)."""
+    return _result(np.exp(np.mean(np.log(_pooled(strata)), axis=-1)))
+
+
+def iqm(strata: Strata) -> Any:
+    """Interquartile mean of every value of every scenario (25 % trimmed each side)."""
+    return _result(stats.trim_mean(_pooled(strata), 0.25, axis=-1))
+
+
+def mean_of_means(strata: Strata) -> Any:
+    """Mean over scenarios of each scenario's mean (each scenario weighs the same)."""
+    return _result(np.mean([np.mean(s, axis=-1) for s in strata], axis=0))
+
+
+def probability_of_improvement(strata: Strata) -> Any:
+    """Mean over scenarios of P(X < Y) + ½ P(X = Y), each stratum an (n, 2) array [X, Y].
+
+    X and Y are independent random episodes of the policy and of the reference in that
+    scenario; lower is better (an RMSE), so X < Y is an improvement.
+    """
+    per_scenario = []
+    for s in strata:
+        s = np.asarray(s, dtype=float)
+        x, y = s[..., :, None, 0], s[..., None, :, 1]
+        per_scenario.append(np.mean((x < y) + 0.5 * (x == y), axis=(-2, -1)))
+    return _result(np.mean(per_scenario, axis=0))
+
+
+def stratified_bootstrap(
+    statistic: Callable[[Strata], Any],
+    strata: Strata,
+    resamples: int = RESAMPLES,
+    level: float = LEVEL,
+    seed: int = 0,
+) -> tuple[float, list[float]]:
+    """``statistic(strata)`` and its percentile interval, seeds resampled per scenario.
+
+    Each resample draws, for every scenario independently, as many rows (seeds, axis 0
+    of its array) as it has, with replacement; the statistic gets all resamples at once,
+    a leading axis of length ``resamples`` on every scenario's array (see the aggregates
+    above), and returns one value per resample.
+
+    Returns:
+        The point estimate and ``[lo, hi]``.
+    """
+    strata = [np.asarray(s, dtype=float) for s in strata]
+    if not strata or any(len(s) == 0 for s in strata):
+        raise ValueError("stratified_bootstrap needs at least one non-empty scenario")
+    rng = np.random.default_rng(seed)
+    point = float(statistic(strata))
+    resampled = [s[rng.integers(0, len(s), size=(resamples, len(s)))] for s in strata]
+    values = np.asarray(statistic(resampled), dtype=float)
+    lo, hi = np.quantile(values, [(1 - level) / 2, 1 - (1 - level) / 2])
+    # A degenerate interval (every resample equal) is the point itself, not its rounding.
+    return point, [min(float(lo), point), max(float(hi), point)]
+
+
+def normalised_scores(
+    rmse: np.ndarray, rmse_baseline: np.ndarray, rmse_best: np.ndarray
+) -> np.ndarray:
+    """100 (baseline − rmse) / (baseline − best); NaN where best is not below baseline."""
+    span = rmse_baseline - rmse_best
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(span > 0, 100.0 * (rmse_baseline - rmse) / span, np.nan)
+
+
+# --------------------------------------------------------------- the tracks
+def _interval(statistic, strata, seed) -> tuple[float | None, list[float] | None]:
+    if not strata:
+        return None, None
+    return stratified_bootstrap(statistic, strata, seed=seed)
+
+
+def _values(per_seed, policy, scenario, metric) -> np.ndarray:
+    return np.asarray(per_seed[policy][scenario][metric], dtype=float)
+
+
+def _tracking(per_seed, policy, scenarios, privileged, reference, baseline, seed) -> dict:
+    ref_ok = reference in per_seed
+    ratios, tv_ratios, pairs, scores = [], [], [], []
+    for s in scenarios:
+        rmse = _values(per_seed, policy, s, "rmse_m")
+        if ref_ok:
+            ref = _values(per_seed, reference, s, "rmse_m")
+            ratios.append(rmse / ref)
+            tv = _values(per_seed, policy, s, "tension_tv_n_per_s")
+            tv_ratios.append(tv / _values(per_seed, reference, s, "tension_tv_n_per_s"))
+            pairs.append(np.column_stack([rmse, ref]))
+        best = [_values(per_seed, p, s, "rmse_m") for p in per_seed if privileged.get(p)]
+        if baseline in per_seed and best:
+            score = normalised_scores(
+                rmse, _values(per_seed, baseline, s, "rmse_m"), np.min(best, axis=0)
+            )
+            if np.isfinite(score).any():
+                scores.append(score[np.isfinite(score)])
+    ratio, ratio_ci = _interval(gmean, ratios, seed)
+    tv, tv_ci = _interval(gmean, tv_ratios, seed)
+    score, score_ci = _interval(iqm, scores, seed)
+    poi, poi_ci = _interval(probability_of_improvement, pairs, seed)
+    return {
+        "rmse_ratio_gmean": ratio,
+        "rmse_ratio_ci95": ratio_ci,
+        "tv_ratio_gmean": tv,
+        "tv_ratio_ci95": tv_ci,
+        "score_iqm": score,
+        "score_iqm_ci95": score_ci,
+        "prob_improvement": poi,
+        "prob_improvement_ci95": poi_ci,
+        "score_episodes": int(sum(len(s) for s in scores)),
+        "per_scenario_rmse_ratio_gmean": (
+            {s: gmean([r]) for s, r in zip(scenarios, ratios, strict=True)} if ref_ok else None
+        ),
+    }
+
+
+# track -> (headline key in the result, per-episode metric); the first two rank the track.
+TRACK_METRICS = {
+    "reaching": (("reach_time_s", "settling_time_s"), ("rmse_after_reach_m", "rmse_after_reach_m")),
+    "survival": (
+        ("failure_rate", "failure_rate"),
+        ("max_excursion_m", "max_error_m"),
+        ("time_beyond_10cm_s", "time_beyond_10cm_s"),
+        ("recovery_time_s", "recovery_time_s"),
+    ),
+}
+RANK_KEYS = {
+    "tracking": ("rmse_ratio_gmean", "tv_ratio_gmean"),
+    "reaching": ("reach_time_s", "rmse_after_reach_m"),
+    "survival": ("failure_rate", "max_excursion_m"),
+}
+
+
+def track_scores(
+    per_seed: Mapping[str, Mapping[str, Mapping[str, Sequence[float]]]],
+    tracks: Mapping[str, str],
+    privileged: Mapping[str, bool],
+    reference: str = REFERENCE,
+    baseline: str = BASELINE,
+    seed: int = 0,
+) -> dict[str, dict[str, dict[str, Any]]]:
+    """Every policy's headline per track, with intervals and ranks.
+
+    Args:
+        per_seed: ``{policy: {scenario: {metric: [value per seed]}}}``, every policy on
+            the same seeds in the same order.
+        tracks: ``{scenario: track}`` from the audit.
+        privileged: ``{policy: bool}``.
+        reference: the ratios' denominator (absent: ratios and P(improvement) are None).
+        baseline: score 0 of the normalised score (absent: the score is None).
+        seed: of the bootstrap.
+
+    Returns:
+        ``{policy: {track: {headline, headline_ci95, ..., "scenarios", "rank"}}}``.
+    """
+    unknown = sorted(set(tracks.values()) - set(TRACKS))
+    if unknown:
+        raise ValueError(f"unknown track {unknown[0]!r}; tracks are {', '.join(TRACKS)}")
+    by_track = {t: sorted(s for s, tr in tracks.items() if tr == t) for t in TRACKS}
+    for policy, scenarios in per_seed.items():
+        missing = sorted(set(tracks) - set(scenarios))
+        if missing:
+            raise ValueError(f"policy {policy!r} has no results on scenario {missing[0]!r}")
+    seed_counts = {
+        (s, len(next(iter(v.values())))) for p in per_seed.values() for s, v in p.items()
+    }
+    if len({s for s, _ in seed_counts}) != len(seed_counts):
+        raise ValueError("every policy must be scored on the same seeds of each scenario")
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for policy in per_seed:
+        entry = {
+            "tracking": _tracking(
+                per_seed, policy, by_track["tracking"], privileged, reference, baseline, seed
+            )
+        }
+        for track, keys in TRACK_METRICS.items():
+            res: dict[str, Any] = {}
+            for key, metric in keys:
+                strata = [_values(per_seed, policy, s, metric) for s in by_track[track]]
+                res[key], res[f"{key}_ci95"] = _interval(mean_of_means, strata, seed)
+            entry[track] = res
+        for track in TRACKS:
+            entry[track]["scenarios"] = by_track[track]
+        out[policy] = entry
+    for track in TRACKS:
+        ranks = rank({p: tuple(out[p][track][k] for k in RANK_KEYS[track]) for p in out})
+        for p in out:
+            out[p][track]["rank"] = ranks[p]
+    return out
+
+
+def _rounded(x: float | None) -> float:
+    return math.inf if x is None else float(f"{x:.{RANK_DIGITS}g}")
+
+
+def rank(keys: Mapping[str, tuple[float | None, ...]]) -> dict[str, int | None]:
+    """Competition ranks (1, 1, 3) by the keys in order, lower first (see module docstring).
+
+    Keys are compared at :data:`RANK_DIGITS` significant digits; a policy whose first key
+    is None gets None.
+    """
+    order = sorted(keys, key=lambda p: (*(_rounded(k) for k in keys[p]), p))
+    out: dict[str, int | None] = {}
+    previous, previous_rank = None, 0
+    for position, p in enumerate(order, start=1):
+        if keys[p][0] is None:
+            out[p] = None
+            continue
+        key = tuple(_rounded(k) for k in keys[p])
+        previous_rank = previous_rank if key == previous else position
+        out[p], previous = previous_rank, key
+    return out
+
+
+# ------------------------------------------------------------- leave one out
+def leave_one_out(ratios: Mapping[str, np.ndarray]) -> dict[str, float]:
+    """Relative change of the geometric-mean ratio when each scenario is left out.
+
+    ``ratios`` maps a scenario to its per-seed ratios; the value for scenario s is
+    gmean(all but s) / gmean(all) − 1 (one scenario alone: 0, nothing is left to compare).
+    """
+    if len(ratios) < 2:
+        return dict.fromkeys(ratios, 0.0)
+    everything = gmean(list(ratios.values()))
+    return {s: gmean([r for t, r in ratios.items() if t != s]) / everything - 1.0 for s in ratios}
+
+
+def leave_one_out_from_leaderboard(
+    doc: Mapping[str, Any], reference: str = REFERENCE
+) -> dict[str, dict[str, float]]:
+    """:func:`leave_one_out` of every policy's RMSE ratio over a leaderboard's tracking track.
+
+    Reads ``scenarios[name]["track"]`` and ``policies[name]["per_seed"]`` of a v2
+    ``leaderboard.json``.
+    """
+    tracking = sorted(s for s, e in doc["scenarios"].items() if e["track"] == "tracking")
+    policies = doc["policies"]
+    if reference not in policies:
+        raise ValueError(f"the leaderboard has no {reference!r} to take ratios against")
+    ref = policies[reference]["per_seed"]
+    return {
+        name: leave_one_out(
+            {
+                s: np.asarray(p["per_seed"][s]["rmse_m"], dtype=float)
+                / np.asarray(ref[s]["rmse_m"], dtype=float)
+                for s in tracking
+            }
+        )
+        for name, p in policies.items()
+    }

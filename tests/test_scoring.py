@@ -1,0 +1,214 @@
+"""The aggregates against hand-computed answers, and the stratified bootstrap's strata."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import stats
+
+from cable_env.bench import scoring
+from cable_env.bench.scoring import (
+    gmean,
+    iqm,
+    leave_one_out,
+    mean_of_means,
+    normalised_scores,
+    probability_of_improvement,
+    rank,
+    stratified_bootstrap,
+    track_scores,
+)
+
+SEEDS = 5
+
+
+def per_seed_of(rmse: dict[str, dict[str, list[float]]], tv: float = 10.0) -> dict:
+    """``{policy: {scenario: {metric: values}}}`` with the RMSEs given, other metrics fixed."""
+    out = {}
+    for policy, scenarios in rmse.items():
+        out[policy] = {}
+        for s, values in scenarios.items():
+            n = len(values)
+            out[policy][s] = {
+                "rmse_m": list(values),
+                "tension_tv_n_per_s": [tv] * n,
+                "settling_time_s": [1.0] * n,
+                "rmse_after_reach_m": [0.01] * n,
+                "failure_rate": [0.0] * n,
+                "max_error_m": [0.1] * n,
+                "time_beyond_10cm_s": [0.0] * n,
+                "recovery_time_s": [0.0] * n,
+            }
+    return out
+
+
+def test_every_ratio_one_half_gives_gmean_one_half_and_a_degenerate_interval():
+    rng = np.random.default_rng(3)
+    # Seeds differ, but within a factor 2: half of msmc's RMSE on a seed beats every
+    # msmc episode of that scenario.
+    msmc = {s: list(rng.uniform(0.02, 0.039, SEEDS) * f) for s, f in (("a", 1), ("b", 3), ("c", 9))}
+    half = {s: [v / 2 for v in vals] for s, vals in msmc.items()}
+    per_seed = per_seed_of({"msmc": msmc, "better": half, "smc": msmc})
+    res = track_scores(per_seed, dict.fromkeys(msmc, "tracking"), {})["better"]["tracking"]
+    assert res["rmse_ratio_gmean"] == pytest.approx(0.5, rel=1e-12)
+    assert res["rmse_ratio_ci95"] == pytest.approx([0.5, 0.5], rel=1e-12)
+    assert res["tv_ratio_gmean"] == pytest.approx(1.0)
+    assert res["prob_improvement"] == 1.0  # beats msmc on every pair of episodes
+    assert res["score_iqm"] is None  # no privileged policy: no scale for the score
+
+
+def test_geometric_mean_and_iqm_by_hand():
+    assert gmean([np.array([2.0, 8.0]), np.array([0.5, 2.0])]) == pytest.approx(
+        (2 * 8 * 0.5 * 2) ** 0.25
+    )
+    # 1..8: the middle half is 3, 4, 5, 6.
+    assert iqm([np.arange(1.0, 5.0), np.arange(5.0, 9.0)]) == pytest.approx(4.5)
+    # 12 values: trim 3 each side, the mean of the middle six.
+    x = np.array([100.0, -50.0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 1000.0])
+    assert iqm([x]) == pytest.approx(np.mean([3, 4, 5, 6, 7, 8]))
+    assert mean_of_means([np.array([1.0, 3.0]), np.array([10.0])]) == pytest.approx(6.0)
+
+
+def test_probability_of_improvement_by_hand():
+    # Scenario 1: X = (2, 1) against Y = (2, 3): pairs 2~2 tie, 2<3, 1<2, 1<3 → 3.5 / 4.
+    # Scenario 2: X always worse → 0. Mean over scenarios.
+    s1 = np.column_stack([[2.0, 1.0], [2.0, 3.0]])
+    s2 = np.column_stack([[5.0, 6.0], [1.0, 2.0]])
+    assert probability_of_improvement([s1]) == pytest.approx(0.875)
+    assert probability_of_improvement([s1, s2]) == pytest.approx(0.4375)
+    same = np.column_stack([[1.0, 2.0, 3.0], [1.0, 2.0, 3.0]])
+    assert probability_of_improvement([same]) == pytest.approx(0.5)
+
+
+def test_normalised_score_is_0_at_smc_100_at_the_best_privileged():
+    smc, best = np.array([10.0, 4.0, 3.0]), np.array([2.0, 2.0, 3.0])
+    scores = normalised_scores(np.array([6.0, 2.0, 1.0]), smc, best)
+    assert scores[:2] == pytest.approx([50.0, 100.0])
+    assert np.isnan(scores[2])  # the privileged policy is no better than smc: no scale
+
+
+def test_score_iqm_and_ranking_on_a_small_board():
+    msmc = {"a": [4.0] * 4, "b": [4.0] * 4}
+    per_seed = per_seed_of(
+        {
+            "msmc": msmc,
+            "smc": {"a": [10.0] * 4, "b": [10.0] * 4},
+            "oracle": {"a": [2.0] * 4, "b": [2.0] * 4},
+            "pd": {"a": [6.0] * 4, "b": [8.0] * 4},
+        }
+    )
+    res = track_scores(per_seed, {"a": "tracking", "b": "tracking"}, {"oracle": True})
+    # pd: scores 50 on a and 25 on b, four seeds each: the IQM keeps two of each.
+    assert res["pd"]["tracking"]["score_iqm"] == pytest.approx(37.5)
+    assert res["oracle"]["tracking"]["score_iqm"] == pytest.approx(100.0)
+    assert res["smc"]["tracking"]["score_iqm"] == pytest.approx(0.0)
+    assert res["msmc"]["tracking"]["score_iqm"] == pytest.approx(75.0)
+    assert res["pd"]["tracking"]["rmse_ratio_gmean"] == pytest.approx(np.sqrt(1.5 * 2.0))
+    ranks = {p: res[p]["tracking"]["rank"] for p in res}
+    assert ranks == {"oracle": 1, "msmc": 2, "pd": 3, "smc": 4}
+    assert res["pd"]["tracking"]["scenarios"] == ["a", "b"]
+    # No scenario in a track: its headlines are None and nobody is ranked there.
+    assert res["pd"]["survival"]["failure_rate"] is None
+    assert res["pd"]["survival"]["rank"] is None
+
+
+def test_rank_ties_go_to_the_secondary_then_share_a_rank():
+    ranks = rank(
+        {
+            "a": (0.5, 2.0),
+            "b": (0.50001, 1.0),  # equal to 3 digits: the lower secondary wins
+            "c": (0.5, 2.0),  # equal in both to a: the same rank
+            "d": (0.4, 9.0),
+            "e": (None, None),  # no headline: unranked
+        }
+    )
+    assert ranks == {"d": 1, "b": 2, "a": 3, "c": 3, "e": None}
+
+
+def test_reaching_and_survival_are_means_of_per_scenario_means():
+    per_seed = per_seed_of({"msmc": {"r1": [0.1] * 2, "r2": [0.1] * 4, "s": [0.1] * 3}})
+    per_seed["msmc"]["r1"]["settling_time_s"] = [1.0, 3.0]  # mean 2
+    per_seed["msmc"]["r2"]["settling_time_s"] = [10.0] * 4  # mean 10
+    per_seed["msmc"]["s"]["failure_rate"] = [1.0, 0.0, 0.0]
+    tracks = {"r1": "reaching", "r2": "reaching", "s": "survival"}
+    res = track_scores(per_seed, tracks, {})["msmc"]
+    assert res["reaching"]["reach_time_s"] == pytest.approx(6.0)  # not the pooled 7.33
+    assert res["survival"]["failure_rate"] == pytest.approx(1 / 3)
+    assert res["tracking"]["rmse_ratio_gmean"] is None
+
+
+def test_the_bootstrap_never_mixes_scenarios():
+    seen = []
+
+    def statistic(strata):
+        seen.append([(np.shape(s)[-1], set(np.ravel(s))) for s in strata])
+        return mean_of_means(strata)
+
+    strata = [np.full(4, 1.0), np.full(2, 100.0), np.array([5.0, 7.0, 9.0])]
+    point, (lo, hi) = stratified_bootstrap(statistic, strata, resamples=300)
+    for resample in seen:
+        assert resample[0][0] == 4 and resample[0][1] == {1.0}
+        assert resample[1][0] == 2 and resample[1][1] == {100.0}
+        assert resample[2][0] == 3 and resample[2][1] <= {5.0, 7.0, 9.0}
+    # Only the third scenario varies: the interval is its spread over three scenarios.
+    assert point == pytest.approx((1 + 100 + 7) / 3)
+    assert (1 + 100 + 5) / 3 <= lo < point < hi <= (1 + 100 + 9) / 3
+
+
+def test_the_bootstrap_keeps_the_columns_of_a_row_together():
+    # Rows are (X, Y) pairs of one seed; resampling rows never pairs X of one seed with
+    # Y of another, so X − Y stays 1 in every resample.
+    x = np.arange(6.0)
+    pairs = np.column_stack([x + 1.0, x])
+    point, ci = stratified_bootstrap(
+        lambda s: np.mean(s[0][..., 0] - s[0][..., 1], axis=-1), [pairs]
+    )
+    assert point == 1.0 and ci == pytest.approx([1.0, 1.0])
+
+
+def test_the_bootstrap_is_seeded_and_matches_scipy_on_one_stratum():
+    x = np.random.default_rng(0).lognormal(size=40)
+    a = stratified_bootstrap(mean_of_means, [x], resamples=4000, seed=1)
+    b = stratified_bootstrap(mean_of_means, [x], resamples=4000, seed=1)
+    assert a == b
+    ref = stats.bootstrap(
+        (x,), np.mean, n_resamples=4000, method="percentile", random_state=7
+    ).confidence_interval
+    width = ref.high - ref.low
+    assert a[1][0] == pytest.approx(ref.low, abs=0.1 * width)
+    assert a[1][1] == pytest.approx(ref.high, abs=0.1 * width)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.lists(st.floats(0.01, 100.0), min_size=1, max_size=6), min_size=1, max_size=5))
+def test_interval_contains_the_point_and_lies_within_the_data(groups):
+    strata = [np.array(g) for g in groups]
+    point, (lo, hi) = stratified_bootstrap(gmean, strata, resamples=200)
+    values = np.concatenate(strata)
+    assert values.min() * (1 - 1e-9) <= lo <= point <= hi <= values.max() * (1 + 1e-9)
+
+
+def test_leave_one_out_by_hand():
+    change = leave_one_out({"a": np.array([2.0]), "b": np.array([2.0]), "c": np.array([0.5])})
+    everything = (2 * 2 * 0.5) ** (1 / 3)
+    assert change["c"] == pytest.approx(2.0 / everything - 1.0)
+    assert change["a"] == pytest.approx(1.0 / everything - 1.0)
+    assert leave_one_out({"only": np.array([3.0])}) == {"only": 0.0}
+
+
+def test_bad_inputs_are_named():
+    per_seed = per_seed_of({"msmc": {"a": [1.0, 2.0]}, "pd": {"a": [1.0]}})
+    with pytest.raises(ValueError, match="same seeds"):
+        track_scores(per_seed, {"a": "tracking"}, {})
+    with pytest.raises(ValueError, match="unknown track 'hover'"):
+        track_scores(per_seed_of({"msmc": {"a": [1.0]}}), {"a": "hover"}, {})
+    with pytest.raises(ValueError, match="no results on scenario 'b'"):
+        track_scores(per_seed_of({"msmc": {"a": [1.0]}}), {"a": "tracking", "b": "tracking"}, {})
+
+
+def test_the_tracks_are_the_audits():
+    from cable_env.bench import audit
+
+    assert scoring.TRACKS == audit.TRACKS
