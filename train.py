@@ -16,6 +16,17 @@ class _OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"error: {message}\n")
 
 
+def _interrupted_message(out: Path) -> str:
+    """What a Ctrl-C before training started left: only say what exists."""
+    from agents.runs import checkpoint_paths
+
+    found = checkpoint_paths(out / "checkpoints")
+    if found:
+        path, steps = found[0]
+        return f"interrupted: newest checkpoint {path} (step {steps}); continue with --resume"
+    return "interrupted before the first training step: no checkpoint was written"
+
+
 def main(argv: list[str] | None = None) -> int:
     p = _OneLineParser(description=__doc__.splitlines()[0])
     p.add_argument("--algo", required=True, help="sac, td3 or ppo")
@@ -24,10 +35,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True, help="run folder")
     p.add_argument("--config", type=Path, help="hyperparameter YAML (default: agents/configs)")
     p.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start afresh in a folder that holds another run (its run files are deleted)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
-    from agents.training import TrainArgs, train
-
+    if args.resume and args.overwrite:
+        p.error("--resume continues the run in --out and --overwrite deletes it; give one")
+    try:  # importing torch and SB3 takes seconds: a Ctrl-C there is no traceback either
+        from agents.runs import NothingToDo, TrainingInterrupted
+        from agents.training import TrainArgs, train
+        from cable_env.bench.cli import error_message
+    except KeyboardInterrupt:
+        print("interrupted before the first training step: nothing was written", file=sys.stderr)
+        return 130
     try:
         out = train(
             TrainArgs(
@@ -38,16 +61,27 @@ def main(argv: list[str] | None = None) -> int:
                 args.resume,
                 args.config,
                 not args.no_progress,
+                args.overwrite,
             )
         )
-    except KeyboardInterrupt:
+    except TrainingInterrupted as exc:
         print(
-            "interrupted: checkpoints written so far are kept; continue with --resume",
+            f"interrupted at step {exc.steps}: checkpoint {exc.path} written; "
+            "continue with --resume",
             file=sys.stderr,
         )
         return 130
+    except KeyboardInterrupt:
+        print(_interrupted_message(args.out), file=sys.stderr)
+        return 130
+    except NothingToDo as exc:
+        print(exc)
+        return 0
+    except MemoryError:
+        print("error: out of memory; lower buffer_size or n_envs", file=sys.stderr)
+        return 2
     except (ValueError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {error_message(exc)}", file=sys.stderr)
         return 2
     print(f"done: {out}")
     return 0

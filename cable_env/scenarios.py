@@ -18,7 +18,7 @@ Schema (unknown fields are errors naming the field)::
     [[wind.gust]]                   # start, period, amplitude (repeatable)
     [wind.ramp]                     # start, peak, hold, amplitude
     [wind.random]                   # amplitude, omega
-    [wind.turbulence]               # model = dryden|kaimal|none, intensity, height
+    [wind.turbulence]               # model = dryden|kaimal|none, intensity|w20, height
     [wind.eog]                      # start, amplitude, period (IEC extreme operating gust)
     [plant]                         # true plant: any PlantParams field
     [nominal]                       # what controllers are told: PlantParams fields
@@ -33,6 +33,7 @@ always follows the true plant.
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, fields, replace
@@ -71,6 +72,14 @@ DEFAULT_SCENARIO = "paper"
 SPLITS = ("train", "test")
 WORKSPACE_MARGIN = 0.5  # m kept from the frame's sides and floor
 PULLEY_MARGIN = 1.0  # m kept below the pulley plane, where tensions blow up
+# Sizes refused before any work: beyond them an episode is a typo, not an experiment.
+MAX_DURATION = 3600.0  # s, one hour of simulated time per episode
+MAX_SUBSTEPS = 1000  # RK4 steps per control step
+MAX_STEPS = 1_000_000  # control steps per episode (duration / dt)
+# Peak reference speed, m/s: more than twice the fastest built-in reference (4.3 m/s),
+# and far beyond what the winches of a 20 m frame reel in; only typos go faster.
+MAX_REFERENCE_SPEED = 10.0
+REFERENCE_SAMPLES = 200_000  # at most this many instants checked along the reference
 
 
 class ScenarioError(ValueError):
@@ -95,14 +104,40 @@ class Scenario:
 
     def __post_init__(self) -> None:
         where = self.source
+        if not isinstance(self.name, str) or not self.name.strip():
+            raise ScenarioError(f"{where}: field 'name': must be a non-empty string")
         if self.split not in SPLITS:
             raise ScenarioError(
                 f"{where}: field 'split': must be one of {SPLITS}, got {self.split!r}"
             )
-        if not (isinstance(self.duration, (int, float)) and self.duration > 0):
-            raise ScenarioError(f"{where}: field 'duration': must be positive")
+        if not (
+            isinstance(self.duration, (int, float))
+            and not isinstance(self.duration, bool)
+            and math.isfinite(self.duration)
+            and self.duration > 0
+        ):
+            raise ScenarioError(
+                f"{where}: field 'duration': must be a positive number of seconds, "
+                f"got {self.duration!r}"
+            )
+        if self.duration > MAX_DURATION:
+            raise ScenarioError(
+                f"{where}: field 'duration': {self.duration:g} s is longer than the "
+                f"{MAX_DURATION:g} s an episode may last"
+            )
         object.__setattr__(self, "duration", float(self.duration))
-        object.__setattr__(self, "initial_offset", tuple(float(v) for v in self.initial_offset))
+        offset = self.initial_offset
+        try:
+            offset = tuple(float(v) for v in offset)
+        except (TypeError, ValueError):
+            offset = ()
+        if len(offset) != 3 or not all(math.isfinite(v) for v in offset):
+            raise ScenarioError(
+                f"{where}: field 'initial_offset': must be three finite numbers (m), "
+                f"got {self.initial_offset!r}"
+            )
+        object.__setattr__(self, "initial_offset", offset)
+        self._check_sizes()
         # The controller's sampling period is the true one.
         if (self.nominal.dt, self.nominal.substeps) != (self.plant.dt, self.plant.substeps):
             object.__setattr__(
@@ -117,6 +152,25 @@ class Scenario:
         """Episode length in control steps."""
         return max(1, round(self.duration / self.plant.dt))
 
+    def _check_sizes(self) -> None:
+        """Refuse a control step, substep count or episode length no run could afford."""
+        p, where = self.plant, self.source
+        if p.dt > self.duration:
+            raise ScenarioError(
+                f"{where}: field 'plant.dt': the control step {p.dt:g} s is longer than "
+                f"the duration {self.duration:g} s"
+            )
+        if p.substeps > MAX_SUBSTEPS:
+            raise ScenarioError(
+                f"{where}: field 'plant.substeps': {p.substeps} RK4 steps per control step; "
+                f"at most {MAX_SUBSTEPS}"
+            )
+        if self.steps > MAX_STEPS:
+            raise ScenarioError(
+                f"{where}: field 'plant.dt': {self.duration:g} s at dt = {p.dt:g} s is "
+                f"{self.steps} control steps; at most {MAX_STEPS}"
+            )
+
     def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Default (q0, q̇0): q_d(0) + initial_offset, and q̇_d(0)."""
         q, qd, _ = self.trajectory(0.0)
@@ -124,8 +178,12 @@ class Scenario:
 
     def _check_workspace(self) -> None:
         p = self.plant
-        t = np.linspace(0.0, self.duration, max(2, int(self.duration / 0.05) + 1))
-        q, _, _ = self.trajectory(t)
+        # At the control step (what the env sees), so a short, fast move is not missed.
+        samples = min(REFERENCE_SAMPLES, self.steps + 1)
+        t = np.linspace(0.0, self.duration, max(2, samples))
+        q, qd, qdd = self.trajectory(t)
+        if not (np.isfinite(q).all() and np.isfinite(qd).all() and np.isfinite(qdd).all()):
+            raise ScenarioError(f"{self.source}: field 'trajectory': the reference is not finite")
         lo = np.array([WORKSPACE_MARGIN, WORKSPACE_MARGIN, WORKSPACE_MARGIN])
         hi = np.array(
             [
@@ -148,6 +206,29 @@ class Scenario:
                 f"{self.source}: field 'initial_offset': the start {q0.round(3).tolist()} m "
                 f"is outside the workspace"
             )
+        # Checked after the workspace: a reference out of the frame is the plainer error.
+        speed = np.linalg.norm(qd, axis=1)
+        # The mean speed between samples bounds the peak from below: a move shorter than
+        # the sampling step still shows as a jump.
+        jump = np.linalg.norm(np.diff(q, axis=0), axis=1) / (t[1] - t[0])
+        if jump.max() > MAX_REFERENCE_SPEED >= speed.max():
+            speed = np.concatenate([jump, [0.0]])
+        if speed.max() > MAX_REFERENCE_SPEED:
+            i = int(speed.argmax())
+            raise ScenarioError(
+                f"{self.source}: field 'trajectory': the reference moves at "
+                f"{speed[i]:.3g} m/s at t = {t[i]:.2f} s; at most {MAX_REFERENCE_SPEED:g} m/s"
+            )
+        # In still air the four cables pull at most 4 T_max in total, so
+        # m ‖q̈_d + g e_z‖ ≤ 4 T_max is needed for any tension set to follow the reference.
+        pull = p.mass * np.linalg.norm(qdd + np.array([0.0, 0.0, p.gravity]), axis=1)
+        if pull.max() > 4.0 * p.tension_max:
+            i = int(pull.argmax())
+            raise ScenarioError(
+                f"{self.source}: field 'trajectory': the reference accelerates at "
+                f"{np.linalg.norm(qdd[i]):.3g} m/s² at t = {t[i]:.2f} s, which needs "
+                f"{pull[i]:.0f} N; the four cables pull at most {4.0 * p.tension_max:g} N"
+            )
 
     @property
     def turbulent(self) -> bool:
@@ -163,10 +244,10 @@ class RandomGustScenarios:
     """Seeded generator of training scenarios with randomised gusts.
 
     Each :meth:`sample` draws, from the environment's generator: base wind, heading,
-    1…``max_gusts`` gusts, an optional ramp, the random component, (sometimes) light
-    Dryden turbulence, and the true payload mass and winch lag (domain randomisation;
-    the controllers keep the nominal 5 kg model). Ranges are uniform and documented by
-    the fields.
+    1…``max_gusts`` gusts, an optional ramp, the random component, (sometimes) Dryden
+    turbulence coherent with the base wind (W20 = V_b), and the true payload mass and
+    winch lag (domain randomisation; the controllers keep the nominal 5 kg model). Ranges
+    are uniform and documented by the fields.
     """
 
     name: str = "random-gusts"
@@ -186,7 +267,7 @@ class RandomGustScenarios:
     ramp_amplitude_range: tuple[float, float] = (1.0, 3.0)  # m/s
     random_amplitude_range: tuple[float, float] = (0.0, 1.5)  # m/s
     random_omega_range: tuple[float, float] = (0.5, 3.0)  # rad/s
-    turbulence_probability: float = 0.3  # light Dryden
+    turbulence_probability: float = 0.3  # Dryden with W20 = the base wind
     # Plant randomisation (unknown to controllers, whose nominal plant stays the §1 one).
     mass_range: tuple[float, float] = (4.0, 7.0)  # kg
     actuator_tau_range: tuple[float, float] = (0.02, 0.25)  # s
@@ -220,9 +301,8 @@ class RandomGustScenarios:
             amplitude=float(rng.uniform(*self.random_amplitude_range)),
             omega=float(rng.uniform(*self.random_omega_range)),
         )
-        turbulence = (
-            Turbulence("dryden", "light") if rng.random() < self.turbulence_probability else None
-        )
+        # Dryden at W20 = the drawn base wind, so its strength stays coherent with it.
+        turbulence = Turbulence("dryden") if rng.random() < self.turbulence_probability else None
         wind = WindSpec(
             base=float(rng.uniform(*self.base_range)),
             heading_deg=float(rng.uniform(*self.heading_range_deg)),
@@ -310,6 +390,8 @@ class _Reader:
             or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)
         ):
             raise self.fail(key, f"expected an array of three numbers, got {value!r}")
+        if not all(math.isfinite(v) for v in value):
+            raise self.fail(key, f"must be three finite numbers, got {value!r}")
         return tuple(float(v) for v in value)
 
     def sub(self, key: str) -> _Reader | None:
@@ -333,9 +415,43 @@ class _Reader:
         try:
             return cls(**kwargs)
         except (ValueError, TypeError) as exc:
-            field_name = str(exc).split(":", 1)[0].rsplit(".", 1)[-1]
-            message = str(exc).split(":", 1)[-1].strip()
+            field_name, message = _component_error(exc)
+            if field_name is None:
+                raise ScenarioError(
+                    f"{self.source}: field '{self.prefix.rstrip('.') or cls.__name__}': {message}"
+                ) from None
             raise self.fail(field_name, message) from None
+
+
+# "Owner.field: problem" (or "owner.field[2]: problem"), the components' own messages.
+_COMPONENT_ERROR = re.compile(r"^[A-Za-z_]\w*\.([A-Za-z_]\w*(?:\[\d+\])?): (.+)$", re.DOTALL)
+
+
+def _component_error(exc: Exception) -> tuple[str | None, str]:
+    """Split a component's validation message into (field, problem); field None if unnamed."""
+    match = _COMPONENT_ERROR.match(str(exc))
+    if match is None:
+        return None, str(exc)
+    return match.group(1), match.group(2)
+
+
+def _check_waypoints(reader: _Reader) -> None:
+    """``waypoints`` must be an array of [x, y, z] arrays of finite numbers (m)."""
+    if not reader.has("waypoints"):
+        return
+    points = reader.table["waypoints"]
+    if not isinstance(points, list):
+        raise reader.fail("waypoints", f"expected an array of [x, y, z] points, got {points!r}")
+    for i, point in enumerate(points):
+        if (
+            not isinstance(point, list)
+            or len(point) != 3
+            or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in point)
+            or not all(math.isfinite(v) for v in point)
+        ):
+            raise reader.fail(
+                f"waypoints[{i}]", f"expected [x, y, z], three finite numbers in m, got {point!r}"
+            )
 
 
 def _read_params(reader: _Reader | None, cls: type) -> Any:
@@ -391,12 +507,20 @@ def _read_wind(reader: _Reader | None) -> WindSpec:
         rnd = rnd.build(RandomWind, amplitude=rnd.number("amplitude"), omega=rnd.number("omega"))
     turb = reader.sub("turbulence")
     if turb is not None:
-        turb.check_keys(["model", "intensity", "height"])
+        turb.check_keys(["model", "intensity", "w20", "height"])
+        # intensity: a class name or a number σ_u/U; absent, Dryden follows W20 = base.
+        intensity = None
+        if turb.has("intensity"):
+            value = turb.table["intensity"]
+            intensity = turb.string("intensity") if isinstance(value, str) else None
+            if intensity is None:
+                intensity = turb.number("intensity")
         turb = turb.build(
             Turbulence,
             model=turb.string("model"),
-            intensity=turb.string("intensity", "moderate"),
+            intensity=intensity,
             height=turb.number("height", 10.0),
+            w20=turb.number("w20") if turb.has("w20") else None,
         )
     eog = reader.sub("eog")
     if eog is not None:
@@ -407,9 +531,11 @@ def _read_wind(reader: _Reader | None) -> WindSpec:
             amplitude=eog.number("amplitude"),
             period=eog.number("period", 10.5),
         )
+    # A named Dryden class is a wind speed (its W20): it is the default base wind.
+    class_wind = turb.class_mean_wind if turb is not None else None
     return reader.build(
         WindSpec,
-        base=reader.number("base", 0.0),
+        base=reader.number("base", 0.0 if class_wind is None else class_wind),
         heading_deg=reader.number("heading_deg", 0.0),
         heading_rate_deg_s=reader.number("heading_rate_deg_s", 0.0),
         gusts=tuple(gusts),
@@ -446,14 +572,14 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Scena
             f"unknown trajectory {traj_name!r}; registered: {', '.join(sorted(TRAJECTORIES))}",
         )
     traj_reader = top.sub("trajectory_params")
+    if traj_reader is not None:
+        _check_waypoints(traj_reader)
     try:
         trajectory = make_trajectory(traj_name, traj_reader.table if traj_reader else None)
     except (ValueError, TypeError) as exc:
-        message = str(exc)
-        key = message.split(":", 1)[0].rsplit(".", 1)[-1]
-        raise ScenarioError(
-            f"{source}: field 'trajectory_params.{key}': {message.split(':', 1)[-1].strip()}"
-        ) from None
+        key, message = _component_error(exc)
+        where = f"trajectory_params.{key}" if key else "trajectory_params"
+        raise ScenarioError(f"{source}: field '{where}': {message}") from None
     scenario = Scenario(
         name=top.string("name"),
         split=top.string("split", "test"),
@@ -473,10 +599,19 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Scena
 def load_scenario(path: str | Path) -> Scenario:
     """Read a scenario TOML file; any problem raises :class:`ScenarioError` naming it."""
     path = Path(path)
+    if path.is_dir():
+        raise ScenarioError(f"{path}: is a folder, not a scenario file")
+    if not path.exists():
+        raise ScenarioError(f"scenario file not found: {path}")
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read scenario file ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(
+            f"{path}: not UTF-8 text (byte {exc.start} is {exc.object[exc.start]:#04x}); "
+            "scenario files are UTF-8 TOML"
+        ) from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

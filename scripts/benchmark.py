@@ -9,6 +9,9 @@ Prints, in one run (so the figures share the machine's state):
 - native vector env steps/s at N = 1, 64, 1024, 4096 and Gymnasium's ``CartPole-v1``
   native vector env at N = 4096, and that ratio;
 - MSMC + env, batched, steps/s at N = 4096 (when the baselines are installed);
+- MPC cost: milliseconds of ``predict`` per control step and robot for ``mpc`` and
+  ``mpc-oracle`` on ``paper`` (budget 2 ms, ``DESIGN.md`` §6); ``--mpc-only`` runs
+  just this section;
 - first-call latency (compilation, cold and cached) and memory per robot.
 
 Steps/s of a vector env count robot-steps (N per call). Each figure is the best of
@@ -30,6 +33,7 @@ import gymnasium as gym
 import numpy as np
 
 import cable_env  # noqa: F401  (registers CableRobot-v0)
+from cable_env.bench.files import write_atomic
 
 HOLD = -0.78  # tension action that about holds the payload
 
@@ -99,6 +103,47 @@ def msmc_rate(n: int, steps: int, repeats: int) -> float | None:
     return best_rate(run, repeats)
 
 
+def mpc_cost(name: str, n: int, steps: int, repeats: int) -> float | None:
+    """Milliseconds of ``predict`` per control step and robot (env time excluded)."""
+    try:
+        from baselines import make_policy
+    except ImportError:
+        return None
+    from cable_env.scenarios import get_scenario
+
+    spec = get_scenario("paper")
+    envs = gym.make_vec(
+        "CableRobot-v0", num_envs=n, vectorization_mode="vector_entry_point", scenario="paper"
+    )
+    policy = make_policy(name, params=spec.nominal, dt=spec.plant.dt, true_params=spec.plant)
+    seeds = list(range(n))
+    best = np.inf
+    for _ in range(repeats + 1):  # the first run warms up (OSQP setup, compilation)
+        obs, info = envs.reset(seed=seeds)
+        policy.reset(n)
+        if getattr(policy, "privileged", False):
+            policy.prepare("paper", seeds, plants=envs.unwrapped.params)
+        spent = 0.0
+        for k in range(steps):
+            t = time.perf_counter()
+            action = policy.predict(obs, episode_start=np.full(n, k == 0), info=info)
+            spent += time.perf_counter() - t
+            obs, _, _, _, info = envs.step(action)
+        best = min(best, 1000.0 * spent / (steps * n))
+    return best
+
+
+def print_mpc_costs(results: dict, scale: float, repeats: int) -> None:
+    print("MPC cost (ms of predict per control step and robot; budget 2 ms)")
+    steps = max(20, int(300 * scale))
+    for name in ("mpc", "mpc-oracle"):
+        for n in (1, 8):
+            cost = mpc_cost(name, n, steps, repeats)
+            results[f"{name}_ms_per_step_robot_{n}"] = cost
+            if cost is not None:
+                print(f"  {name:<10s} N = {n:<2d} {cost:8.3f}")
+
+
 FIRST_CALL = """
 import time
 t0 = time.perf_counter()
@@ -141,6 +186,9 @@ def memory_per_robot(n: int, scenario: str) -> float:
     envs.reset(seed=0)
     sim = envs.unwrapped._sim
     arrays = [v for v in vars(sim).values() if isinstance(v, np.ndarray)]
+    for v in vars(sim).values():  # per-robot buffers such as a Kaimal episode's series
+        if isinstance(v, list):
+            arrays += [a for a in v if isinstance(a, np.ndarray)]
     per_step = envs.unwrapped._obs.nbytes + envs.unwrapped._out.nbytes
     return (sum(a.nbytes for a in arrays) + per_step) / n
 
@@ -150,11 +198,17 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="fewer steps (a smoke run)")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--json", help="also write the figures to this JSON file")
+    parser.add_argument("--mpc-only", action="store_true", help="only the MPC cost section")
     args = parser.parse_args()
     scale = 0.1 if args.quick else 1.0
     single_steps = int(20000 * scale)
     r = args.repeats
     results: dict[str, float | dict | None] = {}
+    if args.mpc_only:
+        print_mpc_costs(results, scale, min(r, 3))
+        if args.json:
+            write_atomic(args.json, json.dumps(results, indent=2))
+        return
 
     cable = single_env_rate("CableRobot-v0", single_steps, r, scenario="paper")
     pendulum = single_env_rate("Pendulum-v1", single_steps, r)
@@ -181,6 +235,8 @@ def main() -> None:
     if msmc is not None:
         print(f"MSMC + env, N = 4096 (robot-steps/s) {msmc:12,.0f}")
 
+    print_mpc_costs(results, scale, min(r, 3))
+
     latency = first_call_latency()
     results["first_call_s"] = latency
     print("first call (s): import, first single step, first 512-robot step")
@@ -195,8 +251,7 @@ def main() -> None:
         f"{__import__('numba').config.NUMBA_NUM_THREADS}"
     )
     if args.json:
-        with open(args.json, "w", encoding="utf-8") as f:
-            json.dump(results, f, indent=2)
+        write_atomic(args.json, json.dumps(results, indent=2))
 
 
 if __name__ == "__main__":

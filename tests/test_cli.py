@@ -43,6 +43,10 @@ def test_json_layout_and_same_seeds_same_numbers(tmp_path):
     assert set(a["scenarios"]) == {"paper", "crosswind"}
     entry = a["scenarios"]["paper"]
     assert entry["episodes"] == 2 and entry["seeds"] == [0, 1]
+    assert entry["track"] == "tracking"
+    assert set(entry["audit"]) == {"min_margin_n", "infeasible_fraction", "per_seed"}
+    assert set(entry["audit"]["per_seed"]) == {"0", "1"}
+    assert len(a["per_seed"]["paper"]["rmse_m"]) == 2
     for metric in (
         "rmse_m",
         "rmse_x_m",
@@ -57,16 +61,18 @@ def test_json_layout_and_same_seeds_same_numbers(tmp_path):
         "tension_max_n",
         "saturation_fraction",
         "infeasible_fraction",
+        "clipped_fraction",
         "cable_energy_j",
         "failure_rate",
         "return",
     ):
-        assert set(entry["metrics"][metric]) == {"mean", "std", "ci95"}
+        assert set(a["per_scenario"]["paper"][metric]) == {"mean", "std", "ci95"}
         assert set(a["overall"][metric]) == {"mean", "std", "ci95"}
     meta = a["meta"]
     assert meta["seeds"] == [0, 1] and set(meta["scenario_hashes"]) == {"paper", "crosswind"}
     assert "numpy" in meta["packages"] and meta["git_sha"]
     assert a["scenarios"] == b["scenarios"] and a["overall"] == b["overall"]
+    assert a["per_scenario"] == b["per_scenario"]
 
 
 def test_scenario_file_and_plots(tmp_path):
@@ -80,7 +86,7 @@ def test_scenario_file_and_plots(tmp_path):
     names = sorted(p.name for p in (tmp_path / "figs").iterdir())
     assert names == sorted(
         f"{k}_gusty.png"
-        for k in ("wind", "tracking_position", "tracking_velocity", "tensions", "path3d")
+        for k in ("wind", "tracking_position", "tracking_velocity", "error", "tensions", "path3d")
     )
     assert all((tmp_path / "figs" / n).stat().st_size > 10_000 for n in names)
 
@@ -103,17 +109,23 @@ def test_leaderboard_writes_three_files(tmp_path):
     )
     assert subset.returncode == 0, subset.stderr
     doc2 = json.loads((tmp_path / "lb2" / "leaderboard.json").read_text())
-    assert {r["policy"] for r in doc2["ranking"]} == {"pd", "smc"}
+    # msmc joins as the reference of the ratios (eog is a tracking scenario).
+    assert set(doc2["policies"]) == {"pd", "smc", "msmc"}
+    assert "added the reference policies msmc" in subset.stdout
     md = (tmp_path / "lb" / "leaderboard.md").read_text()
     csv = (tmp_path / "lb" / "leaderboard.csv").read_text().splitlines()
     doc = json.loads((tmp_path / "lb" / "leaderboard.json").read_text())
-    ranking = doc["ranking"]
-    assert [r["rank"] for r in ranking] == list(range(1, len(ranking) + 1))
-    rmse = [r["rmse_m"] for r in ranking]
-    assert rmse == sorted(rmse)
-    assert {r["policy"] for r in ranking} >= {"msmc", "smc", "pd", "pid", "ctc", "oracle"}
-    assert len(csv) == len(ranking) + 1 and csv[0].startswith("rank,policy,rmse_m")
+    assert doc["scenarios"]["paper"]["track"] == "tracking"
+    tracking = doc["ranking"]["tracking"]
+    assert set(tracking) >= {"msmc", "smc", "pd", "pid", "ctc", "oracle"}
+    ratios = [doc["policies"][p]["tracks"]["tracking"]["rmse_ratio_gmean"] for p in tracking]
+    shown = [float(f"{r:.3g}") for r in ratios]  # ranked at the precision shown
+    assert shown == sorted(shown) and doc["policies"]["msmc"]["tracks"]["tracking"][
+        "rmse_ratio_gmean"
+    ] == pytest.approx(1.0)
+    assert len(csv) == len(tracking) + 1 and csv[0].startswith("policy,privileged,tracking.rank")
     assert "| 1 |" in md and doc["meta"]["episodes_per_policy"] == 1
+    assert (tmp_path / "lb" / "pareto.png").stat().st_size > 10_000
 
 
 @pytest.mark.parametrize(
@@ -122,7 +134,7 @@ def test_leaderboard_writes_three_files(tmp_path):
         (("--policy", "lqr"), "unknown policy 'lqr'"),
         (("--scenario", "hurricane"), "unknown scenario 'hurricane'"),
         (("--scenario-file", "broken.toml"), "invalid TOML"),
-        (("--scenario-file", "absent.toml"), "cannot read scenario file"),
+        (("--scenario-file", "absent.toml"), "scenario file not found: absent.toml"),
         (("--policy", "residual", "--model", "absent.zip"), "absent.zip"),
         (("--policy", "residual"), "needs --model"),
         (("--seeds", "1", "x"), "invalid int value"),

@@ -38,7 +38,7 @@ amplitude = 1.0
 omega = 2.0
 [wind.turbulence]
 model = "dryden"
-intensity = "moderate"
+intensity = 0.2
 
 [plant]
 mass = 6.0
@@ -50,7 +50,7 @@ def test_design_example_loads(write_toml):
     assert s.name == "crossgust" and s.split == "test"
     assert s.plant.mass == 6.0 and s.nominal.mass == 5.0  # a mass the controllers don't know
     assert s.wind.heading_deg == 90.0 and s.wind.gusts[0].amplitude == 8.0
-    assert s.wind.turbulence.intensity == "moderate"
+    assert s.wind.turbulence.intensity == 0.2
     q0, qd0 = s.initial_state()
     np.testing.assert_allclose(q0, [13.5, 6.0, 5.0])
     np.testing.assert_allclose(qd0, [0.0, 1.5, 0.0])
@@ -187,7 +187,7 @@ def test_malformed_toml_names_the_file(write_toml):
 
 
 def test_missing_file_and_unknown_name():
-    with pytest.raises(ScenarioError, match="cannot read"):
+    with pytest.raises(ScenarioError, match=r"^scenario file not found: /nonexistent/x\.toml$"):
         load_scenario("/nonexistent/x.toml")
     with pytest.raises(ScenarioError, match="unknown scenario 'nope'"):
         gym.make("CableRobot-v0", scenario="nope")
