@@ -46,9 +46,25 @@ class DisturbanceObserver:
     def reset(self, num_envs: int) -> None:
         self.z = np.zeros((num_envs, 3))
 
-    def restart(self, mask: np.ndarray, velocity: np.ndarray) -> None:
-        """Start robots in ``mask`` from d̂ = 0 (the observer knows nothing yet)."""
-        self.z[mask] = -self.p_gain * self.params.mass * velocity[mask]
+    def initial_estimate(
+        self, position: np.ndarray, tensions: np.ndarray, ref_acceleration: np.ndarray
+    ) -> np.ndarray:
+        """d̂₀ = m q̈_d(0) + G − W(q₀) T₀, (N, 3) N: the disturbance at an episode start.
+
+        An episode starts with the payload moving as the reference asks (q̈ = q̈_d(0)) under
+        the measured tensions, so the model M q̈ + G = τ + d gives d at once; starting
+        from d̂ = 0 instead makes the observer's first 3/c seconds a transient in which the
+        controller ignores the wind it could already see in the tensions.
+        """
+        tau = self.cable_force(position, tensions)
+        return self.params.mass * ref_acceleration + self.gravity - tau
+
+    def restart(
+        self, mask: np.ndarray, velocity: np.ndarray, estimate: np.ndarray | None = None
+    ) -> None:
+        """Start robots in ``mask`` from d̂ = ``estimate`` (N, 3), or from 0 if not given."""
+        d0 = 0.0 if estimate is None else estimate[mask]
+        self.z[mask] = d0 - self.p_gain * self.params.mass * velocity[mask]
 
     def estimate(self, velocity: np.ndarray) -> np.ndarray:
         """d̂ = z + c' m q̇ at the current step, (N, 3) N."""

@@ -7,8 +7,18 @@ Every policy is batched over N robots and deterministic when asked:
   (N, 22) or (22,) to tension actions (N, 4) or (4,) of ``CableRobot-v0`` in tension mode.
   ``episode_start`` (N,) bool marks robots whose observation is the first of an episode,
   so stateful controllers restart them (as for SB3's recurrent policies).
-  ``info`` is read only by policies with ``privileged = True`` (the ``oracle``); every
-  other policy sees the observation alone, never the true wind or state.
+  ``info`` is read only by policies with ``privileged = True`` (``oracle``,
+  ``mpc-oracle``); every other policy sees the observation alone, never the true wind
+  or state.
+- optionally ``prepare(scenario, seeds, plants)``: called by the evaluator's ``rollout``
+  after the environment's reset and before the first step, with the scenario, the seeds
+  and each robot's true plant (a tuple of :class:`~cable_env.params.PlantParams`). Only
+  privileged references use it (the true plant, the wind preview); the observation-only
+  policies do not define it.
+
+Observer policies start each episode from d̂₀ = m q̈_d(0) + G − W(q₀) T₀ (nominal model,
+measured tensions), not from zero: an episode starts with the payload in the motion the
+reference asks for under measured tensions, so the disturbance is known at once.
 
 :class:`ForceController` is the shared machinery of the classical controllers: each
 subclass computes a desired cable force u (the force W T the cables should exert on the
@@ -142,7 +152,10 @@ class ForceController:
         if start.any():
             self.restart(start, o)
             if self.observer is not None:
-                self.observer.restart(start, o["velocity"])
+                d0 = self.observer.initial_estimate(
+                    o["position"], o["tensions"], o["ref_acceleration"]
+                )
+                self.observer.restart(start, o["velocity"], d0)
             self._fresh[start] = False
         u = self.force(o)
         if self.observer is not None:

@@ -7,21 +7,35 @@ from importlib import resources
 from typing import Any
 
 from baselines.controllers import CTC, MSMC, PD, PID, SMC
-from baselines.policy import ForceController
+from baselines.mpc import MPC
+from baselines.oracle import Oracle
 from cable_env.params import PlantParams
 
 __all__ = ["POLICIES", "PRESETS", "make_policy", "policy_names", "tuned_gains"]
 
-# name -> (control law, disturbance handling, description)
-POLICIES: dict[str, tuple[type[ForceController], str, str]] = {
+# name -> (control law, disturbance handling, description). Disturbance "true" marks the
+# privileged references: they read the env's info and get the true plant.
+POLICIES: dict[str, tuple[type, str, str]] = {
     "msmc": (MSMC, "observer", "multi-mode SMC with the disturbance observer (the paper's)"),
     "msmc-nodob": (MSMC, "none", "multi-mode SMC without observer"),
     "smc": (SMC, "none", "classical SMC, paper eq. 18 (the paper's comparison)"),
     "smc-dob": (SMC, "observer", "classical SMC with the disturbance observer"),
     "pd": (PD, "none", "PD + gravity + acceleration feedforward"),
+    "pd-dob": (PD, "observer", "PD + gravity + acceleration feedforward with the observer"),
     "pid": (PID, "none", "PID + gravity + acceleration feedforward, clamped integrator"),
+    "pid-dob": (PID, "observer", "PID + gravity + acceleration feedforward with the observer"),
     "ctc": (CTC, "none", "computed torque on the nominal model (gravity, still-air drag)"),
-    "oracle": (CTC, "true", "PRIVILEGED: computed torque minus the true wind force"),
+    "mpc": (MPC, "observer", "LTV MPC with winch lag and tension bounds, observer's d̂ held"),
+    "oracle": (
+        Oracle,
+        "true",
+        "PRIVILEGED: computed torque on the true plant minus the true wind, lag inverted",
+    ),
+    "mpc-oracle": (
+        MPC,
+        "true",
+        "PRIVILEGED: LTV MPC on the true plant with the true wind previewed",
+    ),
 }
 
 # The paper prints a1 = a2 = 0.1 and d1 = d2 = d3 = d4 = 0.01 and no SMC gains; we read
@@ -67,8 +81,9 @@ def make_policy(
     dt: float | None = None,
     preset: str = "tuned",
     observer_bandwidth: float = 15.0,
+    true_params: PlantParams | None = None,
     **gains: Any,
-) -> ForceController:
+) -> Any:
     """Build a baseline policy for an environment (or explicit nominal params and dt).
 
     Args:
@@ -78,6 +93,9 @@ def make_policy(
         preset: ``"tuned"`` (default; tuned on the train split) or ``"paper"`` (the
             printed gains, for the SMC and MSMC variants).
         observer_bandwidth: c of the disturbance observer, rad/s.
+        true_params: the true plant of the scenario (``spec.plant``). Only the
+            privileged references (``oracle``, ``mpc-oracle``) use it; every other policy
+            ignores it and keeps the nominal plant.
         **gains: overrides of individual gains (scalars or one value per robot).
     """
     if name not in POLICIES:
@@ -89,6 +107,9 @@ def make_policy(
         if getattr(base, "action_mode", "tension") != "tension":
             raise ValueError(f"{name} outputs tensions: make the env with action_mode='tension'")
         params, dt = base.nominal_params, base.dt
+        if true_params is None:
+            plants = base.params  # one plant (single env) or one per robot (vector env)
+            true_params = plants[0] if isinstance(plants, tuple) else plants
     if params is None or dt is None:
         raise ValueError("make_policy needs an env, or both params and dt")
     law, disturbance, _ = POLICIES[name]
@@ -99,6 +120,8 @@ def make_policy(
     else:
         kwargs = dict(tuned_gains()["gains"].get(name, {}))
     kwargs.update(gains)
+    if disturbance == "true":
+        kwargs["true_params"] = true_params
     policy = law(
         params, dt, disturbance=disturbance, observer_bandwidth=observer_bandwidth, **kwargs
     )

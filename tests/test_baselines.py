@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -10,10 +11,14 @@ import pytest
 
 import cable_env
 from baselines import DisturbanceObserver, make_policy, policy_names, tuned_gains
+from baselines.oracle import invert_lag
 from baselines.registry import PAPER_GAINS
 from cable_env.bench.evaluation import rollout
 from cable_env.params import PlantParams
-from cable_env.scenarios import scenario_names
+from cable_env.scenarios import Scenario, get_scenario, scenario_names
+from cable_env.trajectories import Hover
+from cable_env.vector_env import CableRobotVectorEnv
+from cable_env.wind import WindSpec
 
 P = PlantParams()
 DT = 0.01
@@ -228,3 +233,164 @@ def test_batched_policy_equals_one_robot_at_a_time():
         for i, pol in enumerate(singles):
             np.testing.assert_array_equal(pol.predict(obs[i]), a[i])
         obs, *_ = envs.step(a)
+
+
+# ----------------------------------------------------------- observer initialisation
+def still_in_wind(duration: float = 1.0) -> Scenario:
+    """A payload held at rest in a constant 6 m/s wind along +x (no gusts, no noise)."""
+    return Scenario(
+        name="still-in-wind",
+        duration=duration,
+        trajectory=Hover(),
+        wind=WindSpec(base=6.0, heading_deg=0.0),
+    )
+
+
+def test_observer_step_response_from_a_nonzero_start_is_the_first_order_lag():
+    """Started at d̂₀ = d0, a step to d1 gives d̂_k = d1 + (d0 − d1) e^(−c k dt)."""
+    c = 15.0
+    obs = DisturbanceObserver(P, DT, bandwidth=c)
+    d0, d1 = np.array([4.0, -2.0, 1.0]), np.array([-3.0, 5.0, 2.0])
+    q, v = np.array([[10.0, 6.0, 5.0]]), np.zeros((1, 3))
+    w = cable_env.geometry.structure_matrix(q, P)[0]
+    obs.reset(1)
+    obs.restart(np.array([True]), v, d0[None])
+    est = []
+    for _ in range(40):
+        est.append(obs.estimate(v)[0].copy())
+        tensions = np.linalg.lstsq(w, np.array([0.0, 0.0, P.weight]) - d1, rcond=None)[0]
+        obs.update(q, v, tensions[None])
+    k = np.arange(40)[:, None]
+    np.testing.assert_allclose(est, d1 + (d0 - d1) * np.exp(-c * DT * k), atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["msmc", "pd-dob"])
+def test_observer_starts_at_the_wind_force_and_the_start_has_no_transient(name):
+    spec = still_in_wind()
+    envs = CableRobotVectorEnv(1, scenario=spec)
+    policy = make_policy(name, params=spec.nominal, dt=DT)
+    obs, info = envs.reset(seed=[0])
+    policy.reset(1)
+    policy.predict(obs, episode_start=np.array([True]))
+    wind = info["wind_force"][0]
+    np.testing.assert_allclose(wind, [0.5 * 1.25 * 1.2 * 0.5 * 6.0**2, 0, 0])  # ½ρC_dA V²
+    # Tolerance: the observation is float32 (tensions to ~1e-6 N), nothing else.
+    np.testing.assert_allclose(policy.last_estimate[0], wind, atol=1e-4)
+    # The first force is what holds the payload where it is: W(q₀) T₀.
+    w0 = cable_env.geometry.structure_matrix(info["q"], P)[0]
+    np.testing.assert_allclose(policy.last_force[0], w0 @ info["tensions"][0], atol=1e-4)
+    # ... so the payload stays put; started from d̂ = 0 it would be blown off by mm.
+    result = rollout(make_policy(name, params=spec.nominal, dt=DT), spec, [0])
+    assert result.metrics[0]["max_error_m"] < 1e-5
+    zero_start = make_policy(name, params=spec.nominal, dt=DT)
+    zero_start.observer.initial_estimate = lambda q, t, a: np.zeros_like(q)
+    assert rollout(zero_start, spec, [0]).metrics[0]["max_error_m"] > 1e-3
+
+
+def test_pd_dob_is_pd_minus_an_independent_observer():
+    env = gym.make("CableRobot-v0", scenario="paper")
+    gains = {"kp": 900.0, "kd": 300.0}
+    pd_dob = make_policy("pd-dob", env, **gains)
+    pd = make_policy("pd", env, **gains)
+    observer = DisturbanceObserver(P, DT, bandwidth=15.0)
+    observer.reset(1)
+    obs, _ = env.reset(seed=2)
+    for k in range(300):
+        o = cable_env.decode_observation(obs[None])
+        if k == 0:
+            d0 = observer.initial_estimate(o["position"], o["tensions"], o["ref_acceleration"])
+            observer.restart(np.array([True]), o["velocity"], d0)
+        d_hat = observer.estimate(o["velocity"])
+        observer.update(o["position"], o["velocity"], o["tensions"])
+        action = pd_dob.predict(obs)
+        pd.predict(obs)
+        np.testing.assert_allclose(pd_dob.last_force, pd.last_force - d_hat, atol=1e-9)
+        obs, *_ = env.step(action)
+    assert make_policy("pid-dob", env).observer is not None
+    assert make_policy("pid", env).observer is None
+
+
+# --------------------------------------------------------------------- the oracle
+def test_lag_inversion_reaches_the_allocated_tension_in_one_step():
+    """Analytic: with T⁺ = a T + (1 − a) T_cmd the inverted command lands on T_des."""
+    tau, dt = 0.05, DT
+    a = math.exp(-dt / tau)
+    applied = np.array([[30.0, 40.0, 50.0, 60.0]])
+    desired = np.array([[35.0, 38.0, 55.0, 61.0]])
+    cmd = invert_lag(desired, applied, tau, dt, P.tension_min, P.tension_max)
+    np.testing.assert_allclose(a * applied + (1 - a) * cmd, desired, rtol=1e-13)
+    np.testing.assert_allclose(
+        invert_lag(desired, applied, 0.0, dt, P.tension_min, P.tension_max), desired
+    )
+    # A jump the winch cannot make in one step is clipped to the bound.
+    far = invert_lag(np.array([[5.0, 240.0, 50.0, 60.0]]), applied, tau, dt, 5.0, 250.0)
+    assert far[0, 0] == 5.0 and far[0, 1] == 250.0
+
+
+def test_oracle_tension_reaches_its_allocation_after_one_env_step():
+    """Through the env's own winch model: applied tension at k + 1 = T_des of step k."""
+    spec = replace(get_scenario("slow-winch"), duration=1.0)
+    envs = CableRobotVectorEnv(1, scenario=spec)
+    policy = make_policy("oracle", params=spec.nominal, dt=DT, true_params=spec.plant)
+    obs, info = envs.reset(seed=[0])
+    policy.reset(1)
+    hits = 0
+    for k in range(100):
+        action = policy.predict(obs, episode_start=np.array([k == 0]), info=info)
+        desired = policy.last_desired.copy()
+        obs, _, _, _, info = envs.step(action)
+        inside = (info["tensions_cmd"] > P.tension_min) & (info["tensions_cmd"] < P.tension_max)
+        if inside.all():
+            np.testing.assert_allclose(info["tensions"], desired, atol=1e-6)
+            hits += 1
+    assert hits > 50
+
+
+@pytest.mark.parametrize("scenario", ["mass-mismatch", "point-to-point"])
+def test_oracle_beats_msmc(scenario):
+    spec = replace(get_scenario(scenario), duration=8.0)
+    rmse = {}
+    for name in ("oracle", "msmc"):
+        policy = make_policy(name, params=spec.nominal, dt=DT, true_params=spec.plant)
+        rmse[name] = np.mean([m["rmse_m"] for m in rollout(policy, spec, [0, 1]).metrics])
+    assert rmse["oracle"] < 0.5 * rmse["msmc"], rmse
+
+
+def test_oracle_uses_each_robots_true_plant_in_randomised_scenarios():
+    spec = replace(get_scenario("random-gusts"), duration=6.0)
+    policy = make_policy("oracle", params=spec.nominal, dt=DT)
+    result = rollout(policy, spec, [0, 1, 2])
+    masses = {p.mass for p in policy.truth.plants}
+    assert len(masses) == 3 and 5.0 not in masses
+    # The same law told only the nominal 5 kg plant (no per-robot plants) tracks worse.
+    blind = make_policy("oracle", params=spec.nominal, dt=DT, true_params=spec.nominal)
+    blind.prepare = None
+    told = np.mean([m["rmse_m"] for m in result.metrics])
+    assert told < 0.8 * np.mean([m["rmse_m"] for m in rollout(blind, spec, [0, 1, 2]).metrics])
+
+
+# ------------------------------------------------------------- tuning ranges
+def log_position(value: float, lo: float, hi: float) -> float:
+    return (math.log(value) - math.log(lo)) / (math.log(hi) - math.log(lo))
+
+
+def test_tuned_gains_sit_inside_their_ranges_or_on_a_documented_floor():
+    """Within 2 % of a range's log-space width from an edge fails, unless a floor."""
+    doc = tuned_gains()
+    assert doc["search_space"] == "log"
+    tol = doc["edge_tolerance"]
+    assert tol == 0.02
+    floors = doc["floors"]
+    for name, ranges in doc["search_ranges"].items():
+        for gain, (lo, hi) in ranges.items():
+            x = log_position(doc["gains"][name][gain], lo, hi)
+            assert x < 1 - tol, f"{name}.{gain} at the top of its range"
+            if x <= tol:
+                assert gain in floors.get(name, {}), f"{name}.{gain} at the bottom of its range"
+    for name in ("mpc", "mpc-oracle"):
+        for key, values in doc["mpc_grid"].items():
+            value = doc["gains"][name][key]
+            assert min(values) <= value <= max(values)
+            if value in (min(values), max(values)):
+                ceiling = value == max(values) and key in doc["mpc_ceilings"]
+                assert ceiling, f"{name}.{key} = {value} at the end of its grid"
