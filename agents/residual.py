@@ -1,134 +1,72 @@
 """Residual reinforcement learning on top of MSMC (``DESIGN.md`` §11).
 
-The agent acts in force space: with the MSMC desired cable force u_MSMC (after its
-disturbance observer) and an agent action a ∈ [−1, 1]³, the force sent to the shared
-tension allocator is
-
-    u = u_MSMC + s a,    s = ``residual_scale`` (default 20 N per unit action).
-
-The agent observes the environment's 22 observations, with the tracking error in cm and
-its rate in 0.1 m/s (clipped to ±10) because under MSMC they are millimetres, plus
-u_MSMC / 100 N and the observer's estimate d̂ / 100 N (28 in all). Its network's last
-layer starts at zero, so an untrained agent outputs a = 0 and *is* MSMC, step for step.
-
-:class:`ResidualCore` is that arithmetic, shared by the training environment
-(:class:`ResidualVecEnv`, a Stable-Baselines3 ``VecEnv`` over the native vector env) and
-the evaluation policy (:class:`ResidualPolicy`), so training and evaluation run the same
-code path.
+The task itself, u = u_MSMC + s r with r the agent's (optionally low-passed and
+rate-limited) action, its observation and reward, is :mod:`agents.residual_env`
+(``CableRobotResidual-v0``). This module holds what Stable-Baselines3 needs on top:
+:class:`ResidualVecEnv`, an SB3 ``VecEnv`` over that env's native vector env,
+:func:`zero_last_layer` (an untrained agent outputs a = 0 and *is* MSMC, step for
+step) and :class:`ResidualPolicy`, a trained agent under the shared policy protocol.
+Training and evaluation run the same :class:`~agents.residual_env.ResidualCore`.
 """
 
 from __future__ import annotations
 
-import copy
 import json
 import time
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from baselines import make_policy
-from cable_env import layout as L
-from cable_env.env import observation_space
+from agents.residual_env import (
+    FORCE_SCALE,
+    LEGACY_CONFIG,
+    CableRobotResidualVectorEnv,
+    ResidualConfig,
+    ResidualCore,
+)
 from cable_env.params import PlantParams, TaskParams
-from cable_env.vector_env import CableRobotVectorEnv
 
 __all__ = [
     "FORCE_SCALE",
     "RESIDUAL_SCALE",
+    "ResidualConfig",
     "ResidualCore",
     "ResidualPolicy",
     "ResidualVecEnv",
     "load_residual_policy",
+    "saved_residual_config",
     "zero_last_layer",
 ]
 
 RESIDUAL_SCALE = 20.0  # N of force per unit of residual action
-FORCE_SCALE = 0.01  # 1/N: u_MSMC and d̂ enter the observation in units of 100 N
-ERROR_GAIN = 100.0  # 1/m: the agent sees the tracking error in cm
-RATE_GAIN = 10.0  # s/m: and its rate in units of 0.1 m/s
-EXTRA_LIMIT = 10.0  # bound of the rescaled and the extra observation groups
-AGENT_OBS_SIZE = L.OBS_SIZE + 6
 
 
-def residual_observation_space() -> spaces.Box:
-    high = observation_space().high.copy()
-    high[L.OBS_ERR : L.OBS_ERR_RATE + 3] = EXTRA_LIMIT
-    high = np.concatenate([high, np.full(6, EXTRA_LIMIT, dtype=np.float32)])
-    return spaces.Box(-high, high, dtype=np.float32)
+def saved_residual_config(model: Any, scale: float | None = None) -> ResidualConfig:
+    """The residual task a model was trained on (``model.residual_config``, saved with it).
 
-
-def residual_action_space() -> spaces.Box:
-    return spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
-
-
-class ResidualCore:
-    """MSMC plus a learned force residual, for a batch of robots."""
-
-    def __init__(self, params: PlantParams, dt: float, scale: float = RESIDUAL_SCALE) -> None:
-        if not scale > 0:
-            raise ValueError(f"residual scale must be positive, got {scale!r}")
-        self.base = make_policy("msmc", params=params, dt=dt)
-        self.scale = float(scale)
-        self._force = np.zeros((0, 3))
-        self._position = np.zeros((0, 3))
-
-    def reset(self, num_envs: int) -> None:
-        self.base.reset(num_envs)
-
-    def observe(self, obs: np.ndarray, episode_start: np.ndarray | None = None) -> np.ndarray:
-        """Advance MSMC on ``obs`` (N, 22) and return the agent's observation (N, 28)."""
-        force, o = self.base.desired_force(obs, episode_start)
-        self._force, self._position = force, o["position"]
-        return self._augment(obs, force, self.base.last_estimate)
-
-    def peek(self, obs: np.ndarray) -> np.ndarray:
-        """The agent's observation of ``obs`` without advancing MSMC (terminal states)."""
-        saved = copy.deepcopy(self.base.__dict__)
-        try:
-            force, _ = self.base.desired_force(obs)
-            return self._augment(obs, force, self.base.last_estimate)
-        finally:
-            self.base.__dict__.update(saved)
-
-    @staticmethod
-    def _augment(obs: np.ndarray, force: np.ndarray, d_hat: np.ndarray) -> np.ndarray:
-        aug = np.empty((len(obs), AGENT_OBS_SIZE), dtype=np.float32)
-        aug[:, : L.OBS_SIZE] = obs
-        # Under MSMC the tracking error is millimetres: magnify it so the network sees it.
-        aug[:, L.OBS_ERR : L.OBS_ERR + 3] = np.clip(
-            obs[:, L.OBS_ERR : L.OBS_ERR + 3] * ERROR_GAIN, -EXTRA_LIMIT, EXTRA_LIMIT
-        )
-        aug[:, L.OBS_ERR_RATE : L.OBS_ERR_RATE + 3] = np.clip(
-            obs[:, L.OBS_ERR_RATE : L.OBS_ERR_RATE + 3] * RATE_GAIN, -EXTRA_LIMIT, EXTRA_LIMIT
-        )
-        aug[:, L.OBS_SIZE :] = np.clip(
-            np.hstack([force, d_hat]) * FORCE_SCALE, -EXTRA_LIMIT, EXTRA_LIMIT
-        )
-        return aug
-
-    def act(self, residual: np.ndarray) -> np.ndarray:
-        """Tension actions (N, 4) for residuals (N, 3) on the last observed step."""
-        a = np.clip(np.asarray(residual, dtype=float).reshape(-1, 3), -1.0, 1.0)
-        return self.base.tension_action(self._position, self._force + self.scale * a)
-
-    @property
-    def last_feasible(self) -> np.ndarray:
-        return self.base.last_feasible
-
-    @property
-    def base_force(self) -> np.ndarray:
-        """u_MSMC of the last observed step, (N, 3) N."""
-        return self._force
+    Models saved before the residual could be shaped carry only ``residual_scale`` (and
+    ``base``): they get :data:`~agents.residual_env.LEGACY_CONFIG` with that scale.
+    """
+    saved = dict(getattr(model, "residual_config", None) or {})
+    values = dict(saved.get("residual", {}))
+    if "scale" not in values and "residual_scale" in saved:
+        values["scale"] = saved["residual_scale"]
+    if scale is not None:
+        values["scale"] = scale
+    return ResidualConfig.from_mapping(values, LEGACY_CONFIG)
 
 
 class ResidualVecEnv(VecEnv):
-    """Stable-Baselines3 vector env of the residual task over ``CableRobotVectorEnv``.
+    """Stable-Baselines3 vector env of ``CableRobotResidual-v0`` (a thin adapter).
+
+    ``config`` (a :class:`ResidualConfig`, or a mapping over the plain
+    :data:`~agents.residual_env.LEGACY_CONFIG`) sets the task; ``residual_scale`` is its
+    scale unless the mapping has one.
 
     Robots reset in the same step as their episode ends (SB3's convention); the last
     observation of an episode is in ``infos[i]["terminal_observation"]`` and truncation
@@ -141,44 +79,47 @@ class ResidualVecEnv(VecEnv):
         scenario: str | Sequence[str] = "train",
         residual_scale: float = RESIDUAL_SCALE,
         task: TaskParams | None = None,
+        config: ResidualConfig | Mapping[str, Any] | None = None,
     ) -> None:
-        from cable_env.scenarios import scenario_names
-
-        spec = scenario_names("train") if scenario == "train" else scenario
-        self.venv = CableRobotVectorEnv(
-            num_envs, scenario=spec, task=task, autoreset_mode=AutoresetMode.SAME_STEP
+        if isinstance(config, ResidualConfig):
+            cfg = config
+        else:  # a scale inside ``config`` wins over ``residual_scale``
+            cfg = ResidualConfig.from_mapping(
+                {"scale": residual_scale, **dict(config or {})}, LEGACY_CONFIG
+            )
+        self.venv = CableRobotResidualVectorEnv(
+            num_envs, scenario, cfg, task, autoreset_mode=AutoresetMode.SAME_STEP
         )
-        self.core = ResidualCore(self.venv.nominal_params, self.venv.dt, residual_scale)
         self.render_mode = None
         self.env_time = 0.0  # seconds in step_wait: simulation, MSMC and allocation
         self._actions = np.zeros((num_envs, 3))
-        super().__init__(num_envs, residual_observation_space(), residual_action_space())
+        super().__init__(
+            num_envs, self.venv.single_observation_space, self.venv.single_action_space
+        )
+
+    @property
+    def core(self) -> ResidualCore:
+        return self.venv.core
 
     def reset(self) -> np.ndarray:
         seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
         obs, _ = self.venv.reset(seed=seeds)
         self._reset_seeds()
-        self.core.reset(self.num_envs)
-        return self.core.observe(obs, np.ones(self.num_envs, dtype=bool))
+        return obs
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions)
 
     def step_wait(self):
         t0 = time.perf_counter()
-        tension = self.core.act(self._actions)
-        obs, rewards, terminated, truncated, info = self.venv.step(tension)
+        obs, rewards, terminated, truncated, info = self.venv.step(self._actions)
         done = terminated | truncated
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        if done.any():
-            final = np.where(done[:, None], info["final_obs"], obs)
-            terminal = self.core.peek(final)
-            for i in np.flatnonzero(done):
-                infos[i]["terminal_observation"] = terminal[i]
-                infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
-        aug = self.core.observe(obs, episode_start=done)
+        for i in np.flatnonzero(done):
+            infos[i]["terminal_observation"] = info["final_obs"][i]
+            infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
         self.env_time += time.perf_counter() - t0
-        return aug, rewards.astype(np.float32), done, infos
+        return obs, rewards.astype(np.float32), done, infos
 
     def close(self) -> None:
         self.venv.close()
@@ -234,10 +175,22 @@ class ResidualPolicy:
     privileged = False
 
     def __init__(
-        self, model: Any, params: PlantParams, dt: float, scale: float, name: str = "residual"
+        self,
+        model: Any,
+        params: PlantParams,
+        dt: float,
+        scale: float | None = None,
+        name: str = "residual",
+        config: ResidualConfig | None = None,
     ) -> None:
+        """``config`` defaults to the one saved with ``model``; ``scale`` overrides its scale."""
         self.model = model
-        self.core = ResidualCore(params, dt, scale)
+        if config is None:
+            config = saved_residual_config(model, scale)
+        elif scale is not None:
+            config = ResidualConfig.from_mapping({"scale": scale}, config)
+        self.config = config
+        self.core = ResidualCore(params, dt, config)
         self.name = name
         self.num_envs = 0
 
@@ -278,10 +231,16 @@ def model_algorithm(path: str | Path) -> str:
     """Which SB3 algorithm saved the model zip at ``path`` (read from its ``data`` entry)."""
     try:
         with zipfile.ZipFile(path) as z:
-            data = json.loads(z.read("data"))
-    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+            raw = z.read("data")
+    except (OSError, KeyError, EOFError, RuntimeError, zipfile.BadZipFile) as exc:
         raise ValueError(f"{path}: not a Stable-Baselines3 model file ({exc})") from None
-    module = data.get("policy_class", {}).get("__module__", "")
+    try:
+        data = json.loads(raw)
+    except ValueError:  # JSONDecodeError and UnicodeDecodeError
+        raise ValueError(f"{path}: malformed model: its 'data' entry is not JSON") from None
+    if not isinstance(data, dict) or not isinstance(data.get("policy_class", {}), dict):
+        raise ValueError(f"{path}: malformed model: its 'data' entry has no policy_class table")
+    module = str(data.get("policy_class", {}).get("__module__", ""))
     for algo in ALGORITHMS:
         if f".{algo}." in module or module.endswith(f".{algo}"):
             return algo
@@ -298,7 +257,55 @@ def load_residual_policy(
     if not path.is_file():
         raise ValueError(f"model file not found: {path}")
     algo = model_algorithm(path)
-    model = algorithm_class(algo).load(path, device="cpu")
+    _check_weights(path)
+    try:
+        model = algorithm_class(algo).load(path, device="cpu")
+    except Exception as exc:  # SB3 and torch raise any type on a damaged file
+        raise ValueError(f"{path}: cannot load the {algo} model ({_first_line(exc)})") from None
     config = getattr(model, "residual_config", {}) or {}
     scale = float(scale if scale is not None else config.get("residual_scale", RESIDUAL_SCALE))
-    return ResidualPolicy(model, params, dt, scale)
+    policy = ResidualPolicy(model, params, dt, scale)
+    _check_model_spaces(path, model, policy)
+    return policy
+
+
+def _check_weights(path: Path) -> None:
+    """Each ``*.pth`` entry must be a readable tensor file (torch's own error misleads)."""
+    import io
+
+    import torch
+
+    with zipfile.ZipFile(path) as z:
+        for name in z.namelist():
+            if not name.endswith(".pth"):
+                continue
+            try:
+                torch.load(io.BytesIO(z.read(name)), map_location="cpu", weights_only=True)
+            except Exception as exc:  # torch raises several unrelated types here
+                raise ValueError(
+                    f"{path}: {name} inside the model is damaged ({type(exc).__name__})"
+                ) from None
+
+
+def _first_line(exc: BaseException) -> str:
+    """``Type: first line`` of an exception, without a leading 'Error:' of its own."""
+    line = (str(exc).strip().splitlines() or [""])[0].strip()
+    if line.lower().startswith("error:"):
+        line = line[len("error:") :].strip()
+    return f"{type(exc).__name__}: {line}" if line else type(exc).__name__
+
+
+def _check_model_spaces(path: Path, model: Any, policy: ResidualPolicy) -> None:
+    """Refuse at load, not at the first predict, a model made for another env."""
+    from agents.residual_env import residual_action_space
+
+    expected_obs = tuple(policy.core.observation_space.shape)
+    expected_act = tuple(residual_action_space().shape)
+    got_obs = tuple(getattr(model.observation_space, "shape", None) or ())
+    got_act = tuple(getattr(model.action_space, "shape", None) or ())
+    if (got_obs, got_act) != (expected_obs, expected_act):
+        raise ValueError(
+            f"{path}: the model was trained for observations {got_obs} and actions "
+            f"{got_act}; the residual agent here has observations {expected_obs} and "
+            f"actions {expected_act}"
+        )

@@ -1,7 +1,8 @@
 """Four-cable suspended robot in wind: physics, wind field, scenarios and Gymnasium envs.
 
-``import cable_env`` registers ``CableRobot-v0`` (single env, with a native
-``vector_entry_point``)::
+``import cable_env`` registers ``CableRobot-v0`` and ``CableRobotResidual-v0`` (MSMC
+inside, the action a force residual: :mod:`agents.residual_env`), each a single env with
+a native ``vector_entry_point``::
 
     import gymnasium as gym
     import cable_env
@@ -37,6 +38,7 @@ from cable_env.wind import WindSpec
 __version__ = "0.1.0"
 
 ENV_ID = "CableRobot-v0"
+RESIDUAL_ENV_ID = "CableRobotResidual-v0"
 
 if ENV_ID not in registry:
     # No max_episode_steps: every scenario has its own duration and the env truncates itself.
@@ -45,10 +47,19 @@ if ENV_ID not in registry:
         entry_point="cable_env.env:CableRobotEnv",
         vector_entry_point="cable_env.vector_env:CableRobotVectorEnv",
     )
+if RESIDUAL_ENV_ID not in registry:
+    # MSMC inside, the action is a force residual. The classes live in agents/ (they need
+    # the baselines); the string entry points keep ``import cable_env`` from loading them.
+    register(
+        id=RESIDUAL_ENV_ID,
+        entry_point="agents.residual_env:CableRobotResidualEnv",
+        vector_entry_point="agents.residual_env:CableRobotResidualVectorEnv",
+    )
 
 __all__ = [
     "DEFAULT_SCENARIO",
     "ENV_ID",
+    "RESIDUAL_ENV_ID",
     "TRAJECTORIES",
     "Allocation",
     "PlantParams",

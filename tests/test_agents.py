@@ -156,3 +156,62 @@ def test_train_cli_bad_input_is_one_line(tmp_path, args, needle):
     assert res.returncode != 0 and "Traceback" not in res.stderr
     lines = [line for line in res.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0], res.stderr
+
+
+def test_shaped_training_saves_its_task_and_validates_against_msmc(tmp_path):
+    from agents.residual import saved_residual_config
+    from agents.training import validate
+
+    shaping = {"filter_tau": 0.05, "previous_residual": True, "history": 1, "fine_error": True}
+    cfg = tmp_path / "ppo.yaml"
+    cfg.write_text(
+        yaml.safe_dump(
+            {
+                "algo": "ppo",
+                **TINY,
+                "residual_scale": 6.0,
+                "residual": shaping,
+                "caps": {"temporal": 0.5, "spatial": 0.5, "batch_size": 16},
+                "hyperparameters": HYPER["ppo"],
+            }
+        )
+    )
+    out = tmp_path / "run"
+    train(TrainArgs("ppo", 128, 0, out, config=cfg, progress=False))
+    model = algorithm_class("ppo").load(out / "model.zip", device="cpu")
+    saved = saved_residual_config(model)
+    assert saved.scale == 6.0 and saved.filter_tau == 0.05 and saved.history == 1
+    policy = load_residual_policy(out / "model.zip", P, DT)
+    assert policy.core.observation_space.shape == (22 + 6 + 6 + 3 + 6,)
+    assert json.loads((out / "best.json").read_text())["score"] > 0
+    # An agent that outputs zero is MSMC: both ratios are exactly 1.
+    zero_last_layer(model)
+    result = validate(model, yaml.safe_load((out / "config.yaml").read_text()), P, DT)
+    assert result["rmse_ratio"] == 1.0 and result["tv_ratio"] == 1.0
+    assert result["score"] == 1.0
+
+
+def test_models_saved_before_shaping_load_with_the_legacy_task():
+    from agents.residual import saved_residual_config
+    from agents.residual_env import LEGACY_CONFIG
+
+    class Old:
+        residual_config = {"residual_scale": 7.0, "base": "msmc"}
+
+    config = saved_residual_config(Old())
+    assert config.scale == 7.0 and config.observation_size == 28
+    assert config == LEGACY_CONFIG.__class__(scale=7.0)
+    assert saved_residual_config(Old(), scale=3.0).scale == 3.0
+
+
+def test_config_rejects_bad_residual_and_caps_blocks(tmp_path):
+    for block, needle in (
+        ({"residual": {"filter_tau": -1}}, "filter_tau must be finite"),
+        ({"residual": {"scale": 3}}, "set the scale as residual_scale"),
+        ({"caps": {"temporal": "big"}}, "caps temporal must be a number"),
+        ({"selection_tv_ratio": 0}, "selection_tv_ratio must be a positive number"),
+    ):
+        path = tmp_path / "c.yaml"
+        path.write_text(yaml.safe_dump({"algo": "ppo", **block}))
+        with pytest.raises(ValueError, match=needle):
+            load_config("ppo", path)

@@ -1,0 +1,565 @@
+"""``CableRobotResidual-v0``: MSMC inside, the action is a learned force residual.
+
+The agent acts in force space. With the MSMC desired cable force u_MSMC (after its
+disturbance observer) and the agent's action a_t ∈ [−1, 1]³, the force sent to the
+shared tension allocator is
+
+    u_t = u_MSMC,t + s r_t,
+
+where s = ``ResidualConfig.scale`` (N per unit action) and r_t is the *applied*
+residual: a_t itself by default, or a_t shaped by two optional stages, both reset to
+zero with the episode (so a zero action is MSMC exactly):
+
+- a first-order low-pass, r_t = β r_{t−1} + (1 − β) a_t with β = e^(−dt/τ),
+  τ = ``filter_tau`` (s). It keeps the residual's bandwidth below the winches' so a
+  slow winch cannot turn a fast residual into an oscillation;
+- a rate limit, |r_t − r_{t−1}| ≤ ``rate_limit`` · dt per axis (action units per s).
+
+The reward is the plant's (``CableRobot-v0``: −‖e‖/e_s − w_tv · tension variation)
+minus ``rate_weight`` · Σ_k |r_t,k − r_{t−1,k}|, a penalty on the residual's own rate,
+and, with ``log_error`` = e0 > 0, minus log(1 + ‖e‖/e0) (true error): a relative error
+term, because MSMC's error spans sub-millimetre (steady wind) to centimetres (reaching)
+and the residual is scored by ratios to MSMC.
+
+The observation (``ResidualConfig.observation_size`` entries, float32):
+
+| index    | quantity                                        | scaling     | bound (±) |
+|----------|-------------------------------------------------|-------------|-----------|
+| 0–2      | tracking error e                                | × 100 (cm)  | 10        |
+| 3–5      | error rate ė                                    | × 10        | 10        |
+| 6–21     | the rest of ``CableRobot-v0``'s observation     | as there    | as there  |
+| 22–24    | u_MSMC                                          | × 0.01      | 10        |
+| 25–27    | observer estimate d̂                             | × 0.01      | 10        |
+| next 6   | e in mm and ė in cm/s (if ``fine_error``)       | × 1000, 100 | 10        |
+| next 4   | last tension command − measured tension, N      | 1           | 10        |
+|          | (if ``command_lag``)                            |             |           |
+| 28–30    | previous applied residual r_{t−1} (if enabled)  | 1           | 1         |
+| then     | ``history`` past (e × 100, d̂ × 0.01) pairs,     | as above    | 10        |
+|          | ``history_stride`` steps apart, newest first    |             |           |
+
+Under MSMC the error is millimetres, hence the magnification. The previous residual is
+part of the state once the residual is filtered or rate-limited (without it the agent
+could not know what its action will do). History entries before the episode start
+repeat the first step's values.
+
+:class:`ResidualCore` is this arithmetic for a batch of robots; the Gymnasium env, its
+native vector env, the SB3 training adapter and the evaluation policy all use it, so
+every library trains and evaluates exactly the same task.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from baselines import make_policy
+from cable_env import layout as L
+from cable_env.env import CableRobotEnv, observation_space
+from cable_env.params import PlantParams, TaskParams
+from cable_env.scenarios import ScenarioLike, scenario_names
+from cable_env.vector_env import CableRobotVectorEnv
+
+__all__ = [
+    "DEFAULT_CONFIG",
+    "DEFAULT_TASK",
+    "LEGACY_CONFIG",
+    "CableRobotResidualEnv",
+    "CableRobotResidualVectorEnv",
+    "ResidualConfig",
+    "ResidualCore",
+]
+
+FORCE_SCALE = 0.01  # 1/N: u_MSMC and d̂ enter the observation in units of 100 N
+ERROR_GAIN = 100.0  # 1/m: the agent sees the tracking error in cm
+RATE_GAIN = 10.0  # s/m: and its rate in units of 0.1 m/s
+EXTRA_LIMIT = 10.0  # bound of the rescaled and the extra observation groups
+FINE_ERROR_GAIN = 1000.0  # 1/m: the fine error group is in mm (MSMC tracks to < 1 mm)
+FINE_RATE_GAIN = 100.0  # s/m: and its rate in cm/s
+
+
+@dataclass(frozen=True)
+class ResidualConfig:
+    """How the residual is shaped, penalised and observed."""
+
+    scale: float = 20.0  # N of force per unit of residual action
+    filter_tau: float = 0.0  # s; time constant of the residual low-pass (0: none)
+    rate_limit: float = 0.0  # 1/s; bound on |Δr|/dt per axis, action units (0: none)
+    rate_weight: float = 0.0  # reward weight of Σ_k |r_t,k − r_{t−1,k}|
+    previous_residual: bool = False  # observe r_{t−1}
+    fine_error: bool = False  # also observe e in mm and ė in cm/s (clipped at ±10)
+    command_lag: bool = False  # observe T_cmd(t−1) − T̃(t): the winch lag's signature
+    log_error: float = 0.0  # m; e0 of the reward term −log(1 + ‖e‖/e0) (0: none)
+    history: int = 0  # past (error, d̂) pairs in the observation
+    history_stride: int = 1  # control steps between history entries
+
+    def __post_init__(self) -> None:
+        for name in ("scale", "filter_tau", "rate_limit", "rate_weight", "log_error"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f"residual {name} must be a number, got {value!r}")
+            if not math.isfinite(value) or value < 0:
+                raise ValueError(f"residual {name} must be finite and >= 0, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if not self.scale > 0:
+            raise ValueError(f"residual scale must be positive, got {self.scale!r}")
+        for name in ("previous_residual", "fine_error", "command_lag"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        for name, low in (("history", 0), ("history_stride", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"residual {name} must be an integer >= {low}, got {value!r}")
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any] | None, base: ResidualConfig | None = None):
+        """A config from a mapping (YAML, env kwargs); unknown keys are errors.
+
+        Fields not in ``values`` come from ``base``, by default :data:`DEFAULT_CONFIG`
+        (as ``CableRobotResidual-v0`` reads its ``config`` keyword).
+        """
+        values = dict(values or {})
+        known = {f.name for f in fields(cls)}
+        unknown = set(values) - known
+        if unknown:
+            raise ValueError(
+                f"unknown residual setting(s) {sorted(unknown)}; known: {sorted(known)}"
+            )
+        return cls(**{**asdict(base or DEFAULT_CONFIG), **values})
+
+    @property
+    def observation_size(self) -> int:
+        extra = 6 + 6 * self.fine_error + 4 * self.command_lag
+        extra += 3 * self.previous_residual + 6 * self.history
+        return L.OBS_SIZE + extra
+
+    def observation_space(self) -> spaces.Box:
+        high = observation_space().high.copy()
+        high[L.OBS_ERR : L.OBS_ERR_RATE + 3] = EXTRA_LIMIT
+        extra = [np.full(6 + 6 * self.fine_error + 4 * self.command_lag, EXTRA_LIMIT)]
+        if self.previous_residual:
+            extra.append(np.ones(3))
+        extra.append(np.full(6 * self.history, EXTRA_LIMIT))
+        high = np.concatenate([high, *extra]).astype(np.float32)
+        return spaces.Box(-high, high, dtype=np.float32)
+
+
+# What models saved before the residual could be shaped were trained on.
+LEGACY_CONFIG = ResidualConfig()
+
+# The task ``CableRobotResidual-v0`` poses by default: the one agents/configs/ppo.yaml
+# trains (see its comments for why each setting).
+DEFAULT_CONFIG = ResidualConfig(
+    scale=5.0,
+    filter_tau=0.1,
+    previous_residual=True,
+    history=2,
+    history_stride=5,
+    fine_error=True,
+    log_error=0.0002,
+    command_lag=True,
+)
+# The relative error term carries the tracking objective, so the plant's linear one is
+# made negligible (1 m) and its tension-variation weight raised to matter next to it.
+DEFAULT_TASK = TaskParams(error_scale=1.0, tv_weight=100.0, failure_penalty=100.0)
+
+
+def residual_action_space() -> spaces.Box:
+    return spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
+
+
+class ResidualCore:
+    """MSMC plus a shaped force residual, for a batch of robots.
+
+    Call :meth:`observe` with each new plant observation (it advances MSMC and returns
+    the agent's observation), then :meth:`act` with the agent's action (it returns the
+    tension action for the plant).
+    """
+
+    def __init__(self, params: PlantParams, dt: float, config: ResidualConfig) -> None:
+        self.config = config
+        self.scale = config.scale
+        self.dt = float(dt)
+        self.base = make_policy("msmc", params=params, dt=dt)
+        self.beta = math.exp(-dt / config.filter_tau) if config.filter_tau > 0 else 0.0
+        self.step_limit = config.rate_limit * dt if config.rate_limit > 0 else math.inf
+        self.observation_space = config.observation_space()
+        self.reset(0)
+
+    def reset(self, num_envs: int) -> None:
+        self.base.reset(num_envs)
+        self.num_envs = num_envs
+        self.residual = np.zeros((num_envs, 3))  # r_{t−1}, action units
+        self.penalty = np.zeros(num_envs)  # rate penalty of the last act()
+        self._force = np.zeros((num_envs, 3))
+        self._position = np.zeros((num_envs, 3))
+        self._command = np.full((num_envs, 4), np.nan)  # T_cmd of the last act(), N
+        depth = self.config.history * self.config.history_stride
+        self._past = np.zeros((depth, num_envs, 6))  # ring of (e × 100, d̂ × 0.01), newest last
+
+    # ------------------------------------------------------------------ observation
+    def observe(self, obs: np.ndarray, episode_start: np.ndarray | None = None) -> np.ndarray:
+        """Advance MSMC on ``obs`` (N, 22); the agent's observation (N, size)."""
+        obs = np.asarray(obs)
+        if len(obs) != self.num_envs:
+            self.reset(len(obs))
+            episode_start = np.ones(len(obs), dtype=bool)
+        start = (
+            np.zeros(len(obs), dtype=bool)
+            if episode_start is None
+            else np.asarray(episode_start, dtype=bool).reshape(len(obs))
+        )
+        force, o = self.base.desired_force(obs, start)
+        self._force, self._position = force, o["position"]
+        if start.any():
+            self.residual[start] = 0.0
+        return self._augment(obs, force, self.base.last_estimate, start, advance=True)
+
+    def peek(self, obs: np.ndarray) -> np.ndarray:
+        """The agent's observation of ``obs`` without advancing anything (final states)."""
+        saved = copy.deepcopy(self.base.__dict__)
+        try:
+            force, _ = self.base.desired_force(obs)
+            none = np.zeros(len(obs), dtype=bool)
+            return self._augment(obs, force, self.base.last_estimate, none, advance=False)
+        finally:
+            self.base.__dict__.update(saved)
+
+    def _augment(
+        self,
+        obs: np.ndarray,
+        force: np.ndarray,
+        d_hat: np.ndarray,
+        start: np.ndarray,
+        advance: bool,
+    ) -> np.ndarray:
+        cfg = self.config
+        aug = np.empty((len(obs), cfg.observation_size), dtype=np.float32)
+        aug[:, : L.OBS_SIZE] = obs
+        err = np.clip(obs[:, L.OBS_ERR : L.OBS_ERR + 3] * ERROR_GAIN, -EXTRA_LIMIT, EXTRA_LIMIT)
+        aug[:, L.OBS_ERR : L.OBS_ERR + 3] = err
+        aug[:, L.OBS_ERR_RATE : L.OBS_ERR_RATE + 3] = np.clip(
+            obs[:, L.OBS_ERR_RATE : L.OBS_ERR_RATE + 3] * RATE_GAIN, -EXTRA_LIMIT, EXTRA_LIMIT
+        )
+        dh = np.clip(d_hat * FORCE_SCALE, -EXTRA_LIMIT, EXTRA_LIMIT)
+        aug[:, L.OBS_SIZE : L.OBS_SIZE + 3] = np.clip(
+            force * FORCE_SCALE, -EXTRA_LIMIT, EXTRA_LIMIT
+        )
+        aug[:, L.OBS_SIZE + 3 : L.OBS_SIZE + 6] = dh
+        col = L.OBS_SIZE + 6
+        if cfg.fine_error:
+            aug[:, col : col + 3] = np.clip(
+                obs[:, L.OBS_ERR : L.OBS_ERR + 3] * FINE_ERROR_GAIN, -EXTRA_LIMIT, EXTRA_LIMIT
+            )
+            aug[:, col + 3 : col + 6] = np.clip(
+                obs[:, L.OBS_ERR_RATE : L.OBS_ERR_RATE + 3] * FINE_RATE_GAIN,
+                -EXTRA_LIMIT,
+                EXTRA_LIMIT,
+            )
+            col += 6
+        if cfg.command_lag:
+            # A first-order winch gives T_cmd − T = τ_a Ṫ: with the tension history the
+            # agent can tell a slow winch from a fast one. Before the first command: 0.
+            tensions = obs[:, L.OBS_TENSION : L.OBS_TENSION + 4] / L.TENSION_SCALE
+            command = np.where(start[:, None] | np.isnan(self._command), tensions, self._command)
+            aug[:, col : col + 4] = np.clip(command - tensions, -EXTRA_LIMIT, EXTRA_LIMIT)
+            col += 4
+        if cfg.previous_residual:
+            aug[:, col : col + 3] = self.residual
+            col += 3
+        if cfg.history:
+            now = np.hstack([err, dh])
+            past = self._past.copy()
+            if start.any():
+                past[:, start] = now[start]  # before the start: the first values, repeated
+            # Entry k (k = 1 … history) is k·stride steps old; the ring's newest is 1 old.
+            picks = past[-cfg.history_stride :: -cfg.history_stride][: cfg.history]
+            aug[:, col:] = picks.transpose(1, 0, 2).reshape(len(obs), -1)
+            if advance:
+                self._past = np.concatenate([past[1:], now[None]], axis=0)
+        return aug
+
+    # ----------------------------------------------------------------------- action
+    def reward_terms(self, error_m: np.ndarray) -> np.ndarray:
+        """What the residual task subtracts from the plant's reward, (N,).
+
+        The rate penalty of the last :meth:`act`, and −log(1 + ‖e‖/e0) when ``log_error``
+        is set: equal *relative* error reductions then earn equal reward whether MSMC
+        tracks to 0.3 mm or to 3 cm, as the geometric-mean ratio scores them.
+        """
+        terms = self.penalty
+        if self.config.log_error > 0:
+            terms = terms + np.log1p(np.asarray(error_m, dtype=float) / self.config.log_error)
+        return terms
+
+    def act(self, action: np.ndarray) -> np.ndarray:
+        """Tension actions (N, 4) for agent actions (N, 3) on the last observed step.
+
+        Updates the applied residual and :attr:`penalty` (the rate term of the reward).
+        """
+        a = np.clip(np.asarray(action, dtype=float).reshape(-1, 3), -1.0, 1.0)
+        previous = self.residual
+        r = self.beta * previous + (1.0 - self.beta) * a if self.beta > 0 else a
+        if math.isfinite(self.step_limit):
+            r = previous + np.clip(r - previous, -self.step_limit, self.step_limit)
+        self.penalty = self.config.rate_weight * np.abs(r - previous).sum(axis=1)
+        self.residual = r
+        action = self.base.tension_action(self._position, self._force + self.scale * r)
+        p = self.base.params
+        self._command = p.tension_min + 0.5 * (action + 1.0) * (p.tension_max - p.tension_min)
+        return action
+
+    @property
+    def last_feasible(self) -> np.ndarray:
+        return self.base.last_feasible
+
+    @property
+    def base_force(self) -> np.ndarray:
+        """u_MSMC of the last observed step, (N, 3) N."""
+        return self._force
+
+
+def _config(config: ResidualConfig | Mapping[str, Any] | None) -> ResidualConfig:
+    if config is None:
+        return DEFAULT_CONFIG
+    if isinstance(config, ResidualConfig):
+        return config
+    return ResidualConfig.from_mapping(config, DEFAULT_CONFIG)
+
+
+def _task(task: TaskParams | Mapping[str, Any] | None) -> TaskParams | None:
+    if task is None:
+        return DEFAULT_TASK
+    if isinstance(task, TaskParams):
+        return task
+    return TaskParams(**dict(task))
+
+
+def _scenario(scenario: Any) -> Any:
+    return scenario_names("train") if scenario == "train" else scenario
+
+
+class CableRobotResidualEnv(gym.Env):
+    """``CableRobot-v0`` with MSMC inside: the agent's action is a force residual.
+
+    ## Description
+
+    The plant, wind, scenarios, termination and truncation are ``CableRobot-v0``'s
+    (tension mode). At every control step MSMC with its disturbance observer computes
+    u_MSMC from the plant observation; the agent's action a adds s · r (r = a, or a
+    low-passed and rate-limited, see :mod:`agents.residual_env`) and the sum goes to
+    the closed-form tension allocator at the measured position.
+
+    ## Action space
+
+    ``Box(-1, 1, (3,), float32)``: the residual force in units of s = ``scale`` N per
+    axis (x, y, z). Actions outside [−1, 1] are clipped.
+
+    ## Observation space
+
+    ``Box(-high, high, (config.observation_size,), float32)``; the table is in the module
+    docstring: the plant observation with the error magnified, u_MSMC, d̂, optionally the
+    previous applied residual and a short history of error and d̂.
+
+    ## Rewards
+
+    The plant's reward (−‖e‖/e_s − w_tv Σ_k |ΔT_cmd,k|/(T_max − T_min), minus the
+    failure penalty) minus ``rate_weight`` Σ_k |r_t,k − r_{t−1,k}| and, with
+    ``log_error`` = e0 > 0, minus log(1 + ‖e‖/e0).
+
+    ## Starting state
+
+    The plant's; MSMC, its observer, the residual filter and the history restart.
+
+    ## Episode end
+
+    The plant's: terminated on failure (``info["failure"]`` > 0), truncated at the
+    scenario's end.
+
+    ## Info
+
+    The plant's keys plus ``base_force`` (u_MSMC, N) and ``residual_force`` (s r, N).
+
+    ## Arguments
+
+    - ``scenario``: as ``CableRobot-v0``, or ``"train"`` (default: the train split,
+      one scenario drawn per episode).
+    - ``config``: :class:`ResidualConfig`, or a mapping of fields that override
+      :data:`DEFAULT_CONFIG` (the task agents/configs/ppo.yaml trains).
+    - ``task``: :class:`~cable_env.params.TaskParams` or a mapping of its fields
+      (default :data:`DEFAULT_TASK`).
+
+    ## Version history
+
+    - v0: initial release.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 100}
+
+    def __init__(
+        self,
+        scenario: str | Path | ScenarioLike | list = "train",
+        config: ResidualConfig | Mapping[str, Any] | None = None,
+        task: TaskParams | Mapping[str, Any] | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        self.config = _config(config)
+        self.plant = CableRobotEnv(_scenario(scenario), render_mode=render_mode, task=_task(task))
+        self.render_mode = render_mode
+        self.core = ResidualCore(self.plant.nominal_params, self.plant.dt, self.config)
+        self.action_space = residual_action_space()
+        self.observation_space = self.core.observation_space
+
+    @property
+    def nominal_params(self) -> PlantParams:
+        return self.plant.nominal_params
+
+    @property
+    def dt(self) -> float:
+        return self.plant.dt
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        obs, info = self.plant.reset(seed=seed, options=options)
+        self.core.reset(1)
+        aug = self.core.observe(obs[None], np.ones(1, dtype=bool))
+        return aug[0], self._info(info)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (3,):
+            raise ValueError(f"action must have shape (3,), got {a.shape}")
+        if not np.isfinite(a).all():
+            raise ValueError("action contains NaN or inf; actions must be finite")
+        tension = self.core.act(a[None])
+        obs, reward, terminated, truncated, info = self.plant.step(tension[0])
+        reward = float(reward - self.core.reward_terms(np.array([info["error_m"]]))[0])
+        residual = self.core.residual[0] * self.core.scale
+        aug = self.core.observe(obs[None])
+        return aug[0], reward, terminated, truncated, self._info(info, residual)
+
+    def _info(self, info: dict, residual: np.ndarray | None = None) -> dict:
+        info["base_force"] = self.core.base_force[0].copy()
+        info["residual_force"] = np.zeros(3) if residual is None else residual
+        return info
+
+    def render(self) -> np.ndarray | None:
+        return self.plant.render()
+
+    def close(self) -> None:
+        self.plant.close()
+
+
+class CableRobotResidualVectorEnv(VectorEnv):
+    """``num_envs`` copies of :class:`CableRobotResidualEnv` in one native vector env.
+
+    Robot i behaves exactly like a single env seeded with ``seed + i``. Autoreset as
+    :class:`~cable_env.vector_env.CableRobotVectorEnv`: ``NEXT_STEP`` (default) or
+    ``SAME_STEP`` (the final observation, already in the agent's layout, is in
+    ``info["final_obs"]``). Info values are arrays with a leading robot axis.
+    """
+
+    metadata = {
+        "render_modes": ["rgb_array"],
+        "render_fps": 100,
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+    }
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        scenario: str | Path | ScenarioLike | list = "train",
+        config: ResidualConfig | Mapping[str, Any] | None = None,
+        task: TaskParams | Mapping[str, Any] | None = None,
+        render_mode: str | None = None,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+    ) -> None:
+        mode = AutoresetMode(autoreset_mode)
+        if mode == AutoresetMode.DISABLED:
+            raise ValueError("the residual vector env autoresets: use next-step or same-step")
+        self.config = _config(config)
+        self.plant = CableRobotVectorEnv(
+            num_envs,
+            scenario=_scenario(scenario),
+            task=_task(task),
+            render_mode=render_mode,
+            autoreset_mode=mode,
+        )
+        self.num_envs = self.plant.num_envs
+        self.render_mode = render_mode
+        self.autoreset_mode = mode
+        self.metadata = {**self.metadata, "autoreset_mode": mode}
+        self.core = ResidualCore(self.plant.nominal_params, self.plant.dt, self.config)
+        self.single_action_space = residual_action_space()
+        self.single_observation_space = self.core.observation_space
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self._done = np.zeros(self.num_envs, dtype=bool)
+
+    @property
+    def nominal_params(self) -> PlantParams:
+        return self.plant.nominal_params
+
+    @property
+    def dt(self) -> float:
+        return self.plant.dt
+
+    def reset(
+        self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict]:
+        if options and "reset_mask" in options:
+            raise ValueError("reset_mask is not supported: the residual vector env autoresets")
+        obs, info = self.plant.reset(seed=seed, options=options)
+        self.core.reset(self.num_envs)
+        self._done[:] = False
+        aug = self.core.observe(obs, np.ones(self.num_envs, dtype=bool))
+        return aug, self._info(info, np.zeros((self.num_envs, 3)))
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (self.num_envs, 3):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {a.shape}")
+        if not np.isfinite(a).all():
+            raise ValueError("action contains NaN or inf; actions must be finite")
+        restarting = self._done  # NEXT_STEP: these robots reset now, their action unused
+        tension = self.core.act(a)
+        obs, rewards, terminated, truncated, info = self.plant.step(tension)
+        done = terminated | truncated
+        error = info["error_m"]
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
+            error = np.where(done, info["final_info"]["error_m"], error)  # the ending state
+        rewards = rewards - np.where(restarting, 0.0, self.core.reward_terms(error))
+        residual = np.where(restarting[:, None], 0.0, self.core.residual * self.core.scale)
+        if self.autoreset_mode == AutoresetMode.SAME_STEP:
+            if done.any():
+                info["final_obs"] = self.core.peek(info["final_obs"])
+            start = done
+        else:
+            start = restarting
+            self._done = done
+        aug = self.core.observe(obs, start)
+        return aug, rewards, terminated, truncated, self._info(info, residual)
+
+    def _info(self, info: dict, residual: np.ndarray) -> dict:
+        info["base_force"] = self.core.base_force.copy()
+        info["residual_force"] = residual
+        return info
+
+    def render(self) -> np.ndarray | None:
+        return self.plant.render()
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self.plant.close()

@@ -1,0 +1,47 @@
+"""Sweep the residual agent's hyperparameters and training seeds as Ray Tune trials.
+
+python sweep.py sweep.yaml                        # local Ray, every core
+python sweep.py sweep.yaml --num-cpus 2           # local Ray, two cores
+python sweep.py sweep.yaml --address auto         # the running Ray cluster
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+class _OneLineParser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:
+        self.exit(2, f"error: {message}\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = _OneLineParser(description=__doc__.splitlines()[0])
+    p.add_argument("file", help="sweep YAML (see agents/sweep.py)")
+    p.add_argument("--address", help="Ray cluster address (default: start Ray locally)")
+    p.add_argument("--num-cpus", type=int, help="CPUs of the local Ray (default: all)")
+    args = p.parse_args(argv)
+    if args.num_cpus is not None and args.num_cpus <= 0:
+        p.error(f"--num-cpus must be positive, got {args.num_cpus}")
+    if args.address and args.num_cpus is not None:
+        p.error("--num-cpus is for a local Ray; a cluster brings its own")
+    from agents.sweep import load_sweep, run_sweep
+
+    try:
+        sweep = load_sweep(args.file)
+        rows = run_sweep(sweep, address=args.address, num_cpus=args.num_cpus)
+    except KeyboardInterrupt:
+        print("interrupted: finished trials' run folders are kept", file=sys.stderr)
+        return 130
+    except (ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    best = min(rows, key=lambda r: r["rmse_m"])
+    print(f"{len(rows)} trials; best {1000 * best['rmse_m']:.2f} mm ({best['runs'][0]})")
+    print(f"wrote {sweep.out / 'results.csv'}, {sweep.out / 'results.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
