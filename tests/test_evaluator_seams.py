@@ -1,0 +1,201 @@
+"""The evaluator against a scripted policy whose commands are known in advance.
+
+A square wave between two tension levels (with one cable sent to its lower bound, and
+beyond it, on a fixed pattern) drives a payload hanging at the frame centre in calm air.
+Everything the evaluator reports about tensions is then known without running it: the
+commands (the action map of the env docstring), the applied tensions (the exact
+first-order winch lag from the analytic static tensions), the total variation, the
+saturation and clipping fractions, and the cable energy from the recorded states. The
+CLI's ``overall`` entry must pool every episode of every scenario.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import cable_env  # noqa: F401  (registers CableRobot-v0)
+from cable_env.bench.evaluation import evaluate, rollout
+from cable_env.params import PlantParams
+
+ROOT = Path(__file__).resolve().parent.parent
+P = PlantParams()
+DT, TAU = P.dt, P.actuator_tau  # s
+STEPS = 100  # a 1 s scenario
+HIGH, LOW = 36.0, 26.0  # N, around the 31.09 N that hold the payload at the centre
+HALF_PERIOD = 10  # steps per level of the square wave
+PULLEYS = np.array([[0.0, 0.0, 10.0], [20.0, 0.0, 10.0], [20.0, 12.0, 10.0], [0.0, 12.0, 10.0]])
+CENTRE = np.array([10.0, 6.0, 5.0])
+# At the centre all four cables have elevation sin θ = 5/√161: 4 T sin θ = m g.
+T_STATIC = P.mass * P.gravity * math.sqrt(161.0) / 20.0
+
+HOVER = (
+    'name = "{name}"\nduration = 1.0\ntrajectory = "hover"\n'
+    "[trajectory_params]\ncentre = [10.0, 6.0, 5.0]\n[wind]\nbase = {base}\n"
+)
+
+
+def to_action(tension: float) -> float:
+    return 2.0 * (tension - P.tension_min) / (P.tension_max - P.tension_min) - 1.0
+
+
+def scripted_actions(steps: int = STEPS) -> np.ndarray:
+    """(steps, 4) float32 actions: the square wave; cable 3 (index 2) at −1 every 8th step
+    (its bound, exactly) and at −1.3 four steps later (beyond it: clipped by the env)."""
+    k = np.arange(steps)
+    level = np.where((k // HALF_PERIOD) % 2 == 0, HIGH, LOW)
+    actions = np.repeat(to_action(level)[:, None], 4, axis=1)
+    actions[k % 8 == 0, 2] = -1.0
+    actions[k % 8 == 4, 2] = -1.3
+    return actions.astype(np.float32)
+
+
+class SquareWave:
+    """A policy that ignores its observations and plays :func:`scripted_actions`."""
+
+    def __init__(self) -> None:
+        self.actions = scripted_actions()
+        self.k = 0
+
+    def reset(self, num_envs: int | None = None) -> None:
+        self.n = num_envs or 1
+        self.k = 0
+
+    def predict(self, obs, deterministic=True, episode_start=None, info=None):
+        action = np.repeat(self.actions[min(self.k, STEPS - 1)][None], len(obs), axis=0)
+        self.k += 1
+        return action
+
+
+def expected_commands() -> np.ndarray:
+    """Tension mode: T_cmd = T_min + (a + 1)/2 (T_max − T_min), a clipped into [−1, 1]."""
+    a = np.clip(scripted_actions().astype(float), -1.0, 1.0)
+    return P.tension_min + 0.5 * (a + 1.0) * (P.tension_max - P.tension_min)
+
+
+def expected_applied(cmd: np.ndarray) -> np.ndarray:
+    """T' = (T_cmd − T)/τ from T(0) = the static tensions, exactly over each held step."""
+    decay = math.exp(-DT / TAU)
+    out, t = np.empty_like(cmd), np.full(4, T_STATIC)
+    for k in range(len(cmd)):
+        t = cmd[k] + (t - cmd[k]) * decay
+        out[k] = t
+    return out
+
+
+@pytest.fixture
+def scripted_run(write_toml):
+    path = write_toml(HOVER.format(name="still-centre", base=0.0))
+    return rollout(SquareWave(), str(path), seeds=[0, 1], record=True)
+
+
+def test_commanded_and_applied_tensions_are_recorded_apart(scripted_run):
+    cmd, applied = expected_commands(), expected_applied(expected_commands())
+    assert (scripted_run.steps == STEPS).all()
+    for trace in scripted_run.traces:
+        np.testing.assert_allclose(trace.previous_cmd, T_STATIC, rtol=1e-12)
+        np.testing.assert_allclose(trace.tensions_cmd, cmd, atol=1e-9)
+        np.testing.assert_allclose(trace.tensions, applied, atol=1e-9)
+        # The lag makes them differ by newtons, so a swap of the two cannot pass.
+        assert np.abs(trace.tensions - trace.tensions_cmd).max() > 5.0
+    np.testing.assert_allclose(scripted_run.record["tensions_cmd"][:, 0], cmd, atol=1e-9)
+    np.testing.assert_allclose(scripted_run.record["tensions"][:, 0], applied, atol=1e-9)
+
+
+def test_tension_metrics_match_the_hand_count(scripted_run):
+    cmd = expected_commands()
+    level = np.where((np.arange(-1, STEPS + 1) // HALF_PERIOD) % 2 == 0, HIGH, LOW)
+    # Total variation by hand. Cables 1, 2, 4: up from the static tensions, then nine
+    # switches of HIGH − LOW. Cable 3 leaves its level for 5 N at k = 0, 4, …, 96 and
+    # comes back; of the other switches (k = 10, 20, …, 90) those at k = 20, 40, 60, 80
+    # fall on a 5 N step and the rest (k = 10, 30, 50, 70, 90) are plain.
+    regular = (HIGH - T_STATIC) + 9 * (HIGH - LOW)
+    bound = P.tension_min
+    third = (T_STATIC - bound) + (level[2] - bound)
+    third += sum((level[k] - bound) + (level[k + 2] - bound) for k in range(4, STEPS, 4))
+    third += 5 * (HIGH - LOW)
+    jumps = 3 * regular + third
+    np.testing.assert_allclose(
+        np.abs(np.diff(np.vstack([np.full(4, T_STATIC), cmd]), axis=0)).sum(), jumps, rtol=1e-6
+    )
+    tv = jumps / (STEPS * DT)
+    # Cable 3 at its bound on every 4th step (25 of 400 commands); clipped on 12 steps.
+    saturation = 25 / (4 * STEPS)
+    clipped = 12 / STEPS
+    for m in scripted_run.metrics:
+        assert m["tension_tv_n_per_s"] == pytest.approx(tv, rel=1e-6)  # float32 actions
+        assert m["saturation_fraction"] == pytest.approx(saturation, abs=1e-12)
+        assert m["clipped_fraction"] == pytest.approx(clipped, abs=1e-12)
+        assert m["tension_min_n"] == pytest.approx(expected_applied(cmd).min(), abs=1e-9)
+        assert m["failure_rate"] == 0.0
+
+
+def test_cable_energy_is_the_integral_of_tension_times_length_rate(scripted_run):
+    rec = scripted_run.record
+    for i, m in enumerate(scripted_run.metrics):
+        q, qd, tension = rec["q"][:, i], rec["qd"][:, i], rec["tensions"][:, i]
+        rel = q[:, None, :] - PULLEYS[None]  # (K, 4, 3): from pulley k to the payload
+        length_rate = np.einsum("kcj,kj->kc", rel, qd) / np.linalg.norm(rel, axis=2)
+        energy = np.abs(tension * length_rate).sum() * DT
+        assert energy > 1e-3  # the square wave moves the payload
+        assert m["cable_energy_j"] == pytest.approx(energy, rel=1e-9)
+
+
+def test_evaluate_pools_overall_over_every_scenario(write_toml):
+    calm = write_toml(HOVER.format(name="calm-centre", base=0.0), "calm.toml")
+    windy = write_toml(HOVER.format(name="windy-centre", base=6.0), "windy.toml")
+    result = evaluate(SquareWave(), [str(calm), str(windy)], seeds=[0, 1])
+    values = [v for name in ("calm-centre", "windy-centre") for v in per_seed(result, name)]
+    assert len(values) == 4 and result["episodes"] == 4
+    assert abs(values[0] - values[2]) > 1e-3  # the wind changes the error
+    assert result["overall"]["rmse_m"]["mean"] == pytest.approx(np.mean(values), rel=1e-12)
+    assert result["overall"]["rmse_m"]["std"] == pytest.approx(np.std(values, ddof=1), rel=1e-9)
+
+
+def per_seed(result: dict, name: str) -> list[float]:
+    return list(result["per_seed"][name]["rmse_m"])
+
+
+def test_cli_json_overall_pools_every_episode_of_every_scenario(tmp_path, write_toml):
+    calm = write_toml(HOVER.format(name="calm-centre", base=0.0), "calm.toml")
+    windy = write_toml(HOVER.format(name="windy-centre", base=6.0), "windy.toml")
+    out = tmp_path / "result.json"
+    done = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "evaluate.py"),
+            "--policy",
+            "pd",
+            "--scenario-file",
+            str(calm),
+            str(windy),
+            "--seeds",
+            "0",
+            "1",
+            "2",
+            "--json",
+            str(out),
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads(out.read_text())
+    values = [v for name in ("calm-centre", "windy-centre") for v in per_seed(result, name)]
+    assert len(values) == 6 and result["episodes"] == 6
+    for name in ("calm-centre", "windy-centre"):
+        own = per_seed(result, name)
+        assert result["per_scenario"][name]["rmse_m"]["mean"] == pytest.approx(np.mean(own))
+    assert abs(np.mean(values[:3]) - np.mean(values[3:])) > 1e-4
+    overall = result["overall"]["rmse_m"]
+    assert overall["mean"] == pytest.approx(np.mean(values), rel=1e-12)
+    assert overall["std"] == pytest.approx(np.std(values, ddof=1), rel=1e-9)
+    assert overall["ci95"][0] <= overall["mean"] <= overall["ci95"][1]
