@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from cable_env.bench.files import save_via
+from cable_env.bench.memory import memory_available
 
 __all__ = [
     "NothingToDo",
@@ -149,17 +150,6 @@ def _positive_int(cfg: Mapping[str, Any], key: str, where: str) -> None:
         )
 
 
-def _memory_available() -> int | None:
-    try:
-        with open("/proc/meminfo", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    return None
-
-
 def buffer_bytes(cfg: Mapping[str, Any], algo: str, obs_size: int, act_size: int) -> int:
     """Bytes of the SB3 buffer a config allocates (float32 storage, SB3's layout).
 
@@ -229,7 +219,7 @@ def check_settings(
                 f"{where}: hyperparameters: {key} must be a positive integer, got {hyper[key]!r}"
             )
     need = buffer_bytes(cfg, algo, obs_size, act_size)
-    available = _memory_available()
+    available = memory_available()
     if available is not None and need > MEMORY_SHARE * available:
         raise ValueError(
             f"{where}: the {algo} buffer needs about {need / 2**30:.1f} GiB, more than the "

@@ -45,7 +45,13 @@ constraints T_min ≤ u_k ≤ T_max (the nominal bounds for ``mpc``, the true on
 (measured x₀, affine terms) and the values of the dynamics entries
 (``update(q=..., l=..., u=..., Ax=...)``), warm-starts from the previous solution
 shifted by one step, and solves. The command sent is u₀ clipped to the bounds (OSQP
-satisfies them to its tolerance; the clip makes them exact).
+satisfies them to its tolerance; the clip makes them exact). ``last_feasible`` says
+whether u₀ needed clipping beyond that tolerance (the evaluator's ``clipped_fraction``
+counts it as the controller's own clipping). A step whose QP OSQP does not solve to
+tolerance (the iteration cap, an inaccurate or infeasible answer) still sends its
+finite iterate, or T_ref,0 if there is none, and is counted per robot in
+``solver_failures`` (reset with the episodes). The per-episode metrics do not carry that
+count (they are one schema for every policy); read it from the policy after a rollout.
 
 **Horizon and weights** (the defaults, equal to the tuned preset) come from a small
 coordinate grid on the train split only, run by ``scripts/tune_baselines.py`` with the
@@ -66,7 +72,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from baselines.observer import DisturbanceObserver
-from baselines.oracle import TruePlant, read_info
+from baselines.oracle import PlantArrays, non_cable_force, read_info
 from cable_env import geometry
 from cable_env.allocation import distribute_tensions
 from cable_env.observation import decode_observation
@@ -166,6 +172,7 @@ class _Problem:
         self._settings = settings
         self._osqp_ready = False
         self.last = None
+        self.solved = True  # the last solve reached OSQP_SOLVED
 
     def setup(self, ax: np.ndarray, p: np.ndarray) -> None:
         a = self._A_probe.copy()
@@ -187,6 +194,9 @@ class _Problem:
             self.solver.warm_start(x=shifted)
         res = self.solver.solve(raise_error=False)
         self.status = res.info.status
+        # Anything but OSQP_SOLVED (1): the iteration cap, an inaccurate or infeasible
+        # answer. A finite iterate is still used (it is the best the step's budget gave).
+        self.solved = res.info.status_val == 1
         z = res.x
         if z is None or not np.isfinite(z).all():
             self.last = None
@@ -264,8 +274,8 @@ class MPC:
             "warm_starting": True,
         }
         self.num_envs = 0
-        self.truth: TruePlant | None = None
-        self._nominal: TruePlant | None = None
+        self.truth: PlantArrays | None = None
+        self._nominal: PlantArrays | None = None
         self.trajectories: list[Any] | None = None
         self.winds: np.ndarray | None = None  # (N, K + 1, 3) wind preview, m/s
         self.problems: list[_Problem] = []
@@ -274,7 +284,9 @@ class MPC:
         self.last_feasible = np.zeros(0, dtype=bool)
         self.last_estimate = np.zeros((0, 3))
         self.last_command = np.zeros((0, 4))
-        self.failures = 0  # steps where OSQP returned no usable solution
+        # per robot: steps whose QP OSQP did not solve to tolerance (iteration cap,
+        # inaccurate or infeasible; a finite iterate is still used, else T_ref,0)
+        self.solver_failures = np.zeros(0, dtype=np.int64)
         self._fresh = np.zeros(0, dtype=bool)
 
     # ------------------------------------------------------------------ protocol
@@ -289,7 +301,7 @@ class MPC:
         winds, drawn = wind_series(scenario, seeds)
         self.winds = winds
         self.trajectories = [s.trajectory for s in drawn]
-        self.truth = TruePlant(plants if plants is not None else [s.plant for s in drawn])
+        self.truth = PlantArrays(plants if plants is not None else [s.plant for s in drawn])
 
     def reset(self, num_envs: int | None = None) -> None:
         if num_envs is not None:
@@ -298,22 +310,24 @@ class MPC:
         if self.observer is not None:
             self.observer.reset(n)
         self.step_count = np.zeros(n, dtype=np.int64)
+        self.solver_failures = np.zeros(n, dtype=np.int64)
+        self.last_feasible = np.ones(n, dtype=bool)
         self.prev_cmd = np.zeros((n, 4))
         self._fresh = np.ones(n, dtype=bool)
         self.problems = []
         # A preview belongs to the episodes it was prepared for (prepare follows reset).
         self.truth, self.trajectories, self.winds = None, None, None
 
-    def _plant(self, n: int) -> TruePlant:
+    def _plant(self, n: int) -> PlantArrays:
         if self.privileged:
             if self.truth is None or len(self.truth) != n:
-                self.truth = TruePlant([self.true_params] * n)
+                self.truth = PlantArrays([self.true_params] * n)
             return self.truth
         if self._nominal is None or len(self._nominal) != n:
-            self._nominal = TruePlant([self.params] * n)
+            self._nominal = PlantArrays([self.params] * n)
         return self._nominal
 
-    def _build(self, n: int, plant: TruePlant) -> None:
+    def _build(self, n: int, plant: PlantArrays) -> None:
         w = {k: _gain(v, n, k) for k, v in self.weights.items()}
         self.problems = [
             _Problem(
@@ -373,7 +387,7 @@ class MPC:
             d_hat = self.observer.estimate(o["velocity"])
             self.observer.update(o["position"], o["velocity"], o["tensions"])
         else:
-            d_hat = x["wind_force"] + plant.extra_force - plant.damping * v
+            d_hat = non_cable_force(x["wind_force"], v, plant)
         self.last_estimate = d_hat
         cmd = self._solve(o, q, v, tens, d_hat, plant, x if self.privileged else None)
         self.prev_cmd = cmd
@@ -431,7 +445,10 @@ class MPC:
             rel = wind - lin_v
             speed = np.linalg.norm(rel, axis=2, keepdims=True)
             kd = plant.drag_gain[:, :, None]
+            # the true plant's force: drag on the relative airspeed, the extra force and
+            # the viscous damping −c·v (the same law as oracle's and the env's)
             force = kd * speed * rel + plant.extra_force[:, None, :]
+            force = force - plant.damping[:, :, None] * lin_v
             eye = np.eye(3)
             with np.errstate(invalid="ignore", divide="ignore"):
                 outer = np.where(
@@ -461,17 +478,29 @@ class MPC:
             )
             t_ref[g] = alloc.tensions.reshape(len(g), h, 4)
             feasible0[g] = alloc.feasible.reshape(len(g), h)[:, 0]
-        self.last_feasible = feasible0
         cmd = np.empty((n, 4))
+        # last_feasible: MPC's own command needed no clipping beyond OSQP's tolerance on
+        # the box constraints (10 × eps_abs + eps_rel · T_max, N; an active bound is met
+        # to that tolerance, not clipped). The reference allocation's clipping is not the
+        # controller's: it only matters when the QP fails and T_ref,0 is sent instead.
+        eps = self.settings["eps_abs"], self.settings["eps_rel"]
+        feasible = np.ones(n, dtype=bool)
         for i in range(n):
+            lo, hi = plant.tension_min[i, 0], plant.tension_max[i, 0]
             z = self._solve_one(
                 i, q[i], v[i], tens[i], q_ref[i], v_ref[i], w_mat[i], damp[i], affine[i],
                 t_ref[i], plant.mass[i, 0], plant.tau[i, 0],
             )  # fmt: skip
+            if z is None or not self.problems[i].solved:
+                self.solver_failures[i] += 1
             if z is None:
-                self.failures += 1
                 z = t_ref[i, 0]
-            cmd[i] = np.clip(z, plant.tension_min[i, 0], plant.tension_max[i, 0])
+                feasible[i] = feasible0[i]
+            else:
+                tol = 10.0 * (eps[0] + eps[1] * hi)
+                feasible[i] = bool(np.all(z >= lo - tol) and np.all(z <= hi + tol))
+            cmd[i] = np.clip(z, lo, hi)
+        self.last_feasible = feasible
         return cmd
 
     def _solve_one(self, i, q, v, tens, q_ref, v_ref, w_mat, damp, affine, t_ref, m, tau):

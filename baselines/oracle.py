@@ -31,12 +31,18 @@ from typing import Any
 
 import numpy as np
 
-from baselines.policy import ForceController, as_gain
+from baselines.policy import ForceController, as_gain, require_info
 from cable_env.allocation import distribute_tensions
 from cable_env.observation import decode_observation
 from cable_env.params import PlantParams
 
-__all__ = ["INFO_KEYS", "Oracle", "TruePlant", "invert_lag"]
+__all__ = [
+    "INFO_KEYS",
+    "Oracle",
+    "PlantArrays",
+    "invert_lag",
+    "non_cable_force",
+]
 
 # What a privileged policy reads of the env's info.
 INFO_KEYS = ("q", "qd", "q_ref", "qd_ref", "tensions", "wind_velocity", "wind_force")
@@ -63,8 +69,8 @@ def invert_lag(
     return np.clip(cmd, tension_min, tension_max)
 
 
-class TruePlant:
-    """Per-robot arrays of the true plant terms a privileged law needs."""
+class PlantArrays:
+    """Per-robot arrays of a plant's terms (the true plants, or the nominal one repeated)."""
 
     def __init__(self, plants: Sequence[PlantParams]) -> None:
         self.plants = tuple(plants)
@@ -105,10 +111,17 @@ class TruePlant:
         return (2.0 * (tensions - self.tension_min) / span - 1.0).astype(np.float32)
 
 
+def non_cable_force(wind_force: np.ndarray, velocity: np.ndarray, plant: PlantArrays) -> np.ndarray:
+    """d̂ in the observer's convention (u = … − d̂): every non-cable force but gravity.
+
+    F_w + F_ext − c q̇, N, (N, 3): what a perfect disturbance observer would estimate.
+    """
+    return wind_force + plant.extra_force - plant.damping * velocity
+
+
 def read_info(name: str, info: dict[str, Any] | None, n: int) -> dict[str, np.ndarray]:
     """The privileged part of ``info`` as float arrays with a leading robot axis."""
-    if info is None or any(k not in info for k in INFO_KEYS):
-        raise ValueError(f"{name} is privileged: pass the env's info to predict()")
+    require_info(name, info, INFO_KEYS)
     out = {}
     for k in INFO_KEYS:
         arr = np.asarray(info[k], dtype=float)
@@ -146,22 +159,22 @@ class Oracle(ForceController):
         self.kp, self.kd = as_gain(kp, "kp"), as_gain(kd, "kd")  # 1/s², 1/s
         self.true_params = true_params if true_params is not None else params
         self.invert_winch_lag = bool(invert_winch_lag)
-        self.truth: TruePlant | None = None
+        self.truth: PlantArrays | None = None
         self.last_desired = np.zeros((0, 4))  # T_des of the last call, N
 
     def prepare(
         self, scenario: Any, seeds: Sequence[int], plants: Sequence[PlantParams] | None = None
     ) -> None:
         """Take each robot's true plant for the coming episodes."""
-        self.truth = TruePlant(plants) if plants is not None else None
+        self.truth = PlantArrays(plants) if plants is not None else None
 
     def reset(self, num_envs: int | None = None) -> None:
         super().reset(num_envs)
         self.truth = None  # per-robot plants belong to the episodes prepared after reset
 
-    def _truth(self, n: int) -> TruePlant:
+    def _truth(self, n: int) -> PlantArrays:
         if self.truth is None or len(self.truth) != n:
-            self.truth = TruePlant([self.true_params] * n)
+            self.truth = PlantArrays([self.true_params] * n)
         return self.truth
 
     def predict(
@@ -193,7 +206,6 @@ class Oracle(ForceController):
                 desired, x["tensions"], tp.tau, self.dt, tp.tension_min, tp.tension_max
             )
         self.last_force, self.last_feasible, self.last_desired = force, feasible, desired
-        # d̂ in the observer's convention (u = … − d̂): every non-cable force but gravity.
-        self.last_estimate = x["wind_force"] + tp.extra_force - tp.damping * v
+        self.last_estimate = non_cable_force(x["wind_force"], v, tp)
         action = tp.to_action(cmd)
         return action[0] if single else action

@@ -28,6 +28,7 @@ distribution of :mod:`cable_env.allocation` turns u into tensions.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -67,6 +68,18 @@ def as_gain(value: float | np.ndarray, name: str) -> np.ndarray:
     if not np.isfinite(arr).all():
         raise ValueError(f"gain {name} must be finite, got {value!r}")
     return arr if arr.ndim == 0 else arr.reshape(-1, 1)
+
+
+def require_info(name: str, info: dict[str, Any] | None, keys: Sequence[str]) -> None:
+    """Refuse a privileged ``predict`` that was not handed the env's info (or lacks keys)."""
+    if info is None or any(k not in info for k in keys):
+        raise ValueError(f"{name} is privileged: pass the env's info to predict()")
+
+
+def privileged_wind_force(name: str, info: dict[str, Any] | None, n: int) -> np.ndarray:
+    """The true wind force of ``info``, (N, 3), N (the ``"true"`` disturbance mode)."""
+    require_info(name, info, ("wind_force",))
+    return np.asarray(info["wind_force"], dtype=float).reshape(n, 3)
 
 
 class ForceController:
@@ -162,9 +175,7 @@ class ForceController:
             d_hat = self.observer.estimate(o["velocity"])
             self.observer.update(o["position"], o["velocity"], o["tensions"])
         elif self.privileged:
-            if info is None or "wind_force" not in info:
-                raise ValueError(f"{self.name} is privileged: pass the env's info to predict()")
-            d_hat = np.asarray(info["wind_force"], dtype=float).reshape(n, 3)
+            d_hat = privileged_wind_force(self.name, info, n)
         else:
             d_hat = np.zeros((n, 3))
         self.last_estimate = d_hat

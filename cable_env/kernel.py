@@ -327,8 +327,9 @@ def step_parallel(rows, noise, action, obs, out, blocks):
 def reset_one(i, rows, noise, obs, out):
     """Finish resetting robot ``i`` whose rows, q0, q̇0 and noise block are already set.
 
-    The winches start at the tensions that balance gravity, the reference acceleration and
-    the wind at t = 0 for the true plant, so the episode starts without a tension jump.
+    The winches start at the tensions that give the true plant the reference acceleration
+    at t = 0, W T₀ = m q̈_d + m g e_z − F_w(V_w, q̇₀) + c q̇₀ − F_ext (the same force as the
+    reference margin), so the episode starts without a tension jump and q̈(0) = q̈_d(0).
     """
     s, p, w, e, work, count, _ = _segments(rows[i])
     o, ob = out[i], obs[i]
@@ -342,16 +343,16 @@ def reset_one(i, rows, noise, obs, out):
     )
     fx, fy, fz = _wind_force_output(s, p, o)
     _reference_margin_output(p, ref, o)
-    m = p[L.P_MASS]
+    m, c = p[L.P_MASS], p[L.P_DAMPING]
     tension = s[L.S_T : L.S_T + 4]
     _, werr = allocate_one(
         p,
         s[L.S_Q],
         s[L.S_Q + 1],
         s[L.S_Q + 2],
-        m * ref[6] - fx,
-        m * ref[7] - fy,
-        m * (ref[8] + p[L.P_GRAVITY]) - fz,
+        m * ref[6] - fx + c * s[L.S_QD] - p[L.P_FEXT],
+        m * ref[7] - fy + c * s[L.S_QD + 1] - p[L.P_FEXT + 1],
+        m * (ref[8] + p[L.P_GRAVITY]) - fz + c * s[L.S_QD + 2] - p[L.P_FEXT + 2],
         p[L.P_TMIN],
         p[L.P_TMAX],
         tension,

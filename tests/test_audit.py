@@ -223,7 +223,15 @@ def test_cli_audit_prints_and_writes(tmp_path, capsys):
 
 
 @pytest.mark.parametrize(
-    "extra", [["--policy", "msmc"], ["--leaderboard"], ["--model", "m.zip"], ["--plot", "figs"]]
+    "extra",
+    [
+        ["--policy", "msmc"],
+        ["--leaderboard"],
+        ["--model", "m.zip"],
+        ["--plot", "figs"],
+        ["--merge", "r.json"],
+        ["--ray"],
+    ],
 )
 def test_cli_audit_refuses_policy_flags(extra, capsys):
     assert _cli("--audit", *extra) == 2

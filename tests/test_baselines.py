@@ -394,3 +394,34 @@ def test_tuned_gains_sit_inside_their_ranges_or_on_a_documented_floor():
             if value in (min(values), max(values)):
                 ceiling = value == max(values) and key in doc["mpc_ceilings"]
                 assert ceiling, f"{name}.{key} = {value} at the end of its grid"
+
+
+class _Scripted:
+    """A policy that holds mid-range tensions and keeps the ``info`` it is handed."""
+
+    def __init__(self, privileged: bool) -> None:
+        self.name = "scripted"
+        self.privileged = privileged
+        self.seen: list = []
+
+    def reset(self, n: int) -> None:
+        self.n = n
+
+    def predict(self, obs, deterministic=True, episode_start=None, info=None):
+        self.seen.append(info)
+        return np.zeros((self.n, 4), dtype=np.float32)
+
+
+@pytest.mark.parametrize("privileged", [False, True])
+def test_only_a_privileged_policy_is_handed_the_envs_info(privileged):
+    spec = still_in_wind(duration=0.05)
+    policy = _Scripted(privileged)
+    rollout(policy, spec, [0])
+    assert len(policy.seen) == spec.steps
+    if not privileged:
+        assert all(info is None for info in policy.seen)
+    else:
+        # ½ρC_dA V² along +x at the start, the payload at rest.
+        np.testing.assert_allclose(
+            policy.seen[0]["wind_force"][0], [0.5 * 1.25 * 1.2 * 0.5 * 6.0**2, 0, 0]
+        )

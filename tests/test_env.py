@@ -222,3 +222,39 @@ def test_human_render_updates_its_figure():
     payload = env._renderer.payload.get_data_3d()
     np.testing.assert_allclose(np.ravel(payload), env._out[0, L.O_Q : L.O_Q + 3])
     env.close()
+
+
+def test_the_start_tensions_give_the_reference_acceleration_with_damping_and_extra_force():
+    """m q̈(0) = W T₀ + F_w − m g e_z − c q̇₀ + F_ext equals m q̈_d(0) for the true plant."""
+    from dataclasses import replace
+
+    from cable_env.scenarios import get_scenario
+    from cable_env.trajectories import Circle
+    from cable_env.vector_env import CableRobotVectorEnv
+    from cable_env.wind import WindSpec
+
+    base = get_scenario("calm")
+    plant = replace(base.plant, damping=8.0, extra_force=(3.0, -2.0, 4.0))
+    spec = replace(
+        base,
+        name="damped-start",
+        duration=1.0,
+        trajectory=Circle(omega=1.0),  # q̇_d(0) = (0, 3, 0) m/s: damping acts at t = 0
+        wind=WindSpec(base=5.0, heading_deg=30.0),
+        plant=plant,
+    )
+    envs = CableRobotVectorEnv(1, scenario=spec)
+    _, info = envs.reset(seed=[0])
+    q, qd = info["q"][0], info["qd"][0]
+    assert np.linalg.norm(qd) > 1.0
+    w = geometry.structure_matrix(q[None], plant)[0]
+    force = (
+        w @ info["tensions"][0]
+        + info["wind_force"][0]
+        - plant.damping * qd
+        + np.asarray(plant.extra_force)
+        - np.array([0.0, 0.0, plant.mass * plant.gravity])
+    )
+    _, _, qdd_ref = spec.trajectory(np.array([0.0]))
+    np.testing.assert_allclose(force, plant.mass * qdd_ref[0], atol=1e-9)
+    envs.close()

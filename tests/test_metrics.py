@@ -189,6 +189,15 @@ def test_reach_time_and_rmse_after_reach():
     m = episode_metrics(trace(error=err))
     assert m["settling_time_s"] == pytest.approx(K * DT)
     assert m["rmse_after_reach_m"] == pytest.approx(m["rmse_m"])
+    # ... but never below the 5 cm band, the worst a reaching episode can score: 1 cm
+    # throughout and 6 cm at the last step is worse than reaching late at 4.9 cm.
+    never = np.tile([0.01, 0.0, 0.0], (K, 1))
+    never[-1, 0] = 0.06
+    late = np.tile([0.049, 0.0, 0.0], (K, 1))
+    late[:900, 0] = 0.3
+    m_never = episode_metrics(trace(error=never))["rmse_after_reach_m"]
+    assert m_never == pytest.approx(0.05)
+    assert m_never > episode_metrics(trace(error=late))["rmse_after_reach_m"]
 
 
 def test_time_beyond_10cm_and_recovery_after_the_margin_turns_positive():
@@ -250,3 +259,35 @@ def test_a_non_finite_metric_names_scenario_seed_and_metric():
     episodes[1]["tension_tv_n_per_s"] = float("inf")
     with pytest.raises(ValueError, match=r"scenario 'eog' seed 4: metric tension_tv"):
         aggregate(episodes, labels=["scenario 'eog' seed 3", "scenario 'eog' seed 4"])
+
+
+def test_a_failed_episode_never_recovers_without_an_audit():
+    """The env margin is held past the failure; recovery is censored, never 0."""
+    lived = 300
+    err = np.tile([0.0, 0.0, 0.01], (lived, 1))
+    err[-1] = [0.0, 0.0, 2.0]
+    n = lived
+
+    def failed(margin):
+        return episode_metrics(
+            trace(
+                error=err, velocity_error=np.zeros((n, 3)), tensions=np.full((n, 4), 30.0),
+                tensions_cmd=np.full((n, 4), 30.0), length_rates=np.zeros((n, 4)),
+                reference_margin=margin, saturated=np.zeros(n, dtype=bool),
+                rewards=np.zeros(n), failed=True, total_steps=K,
+            )
+        )["recovery_time_s"]  # fmt: skip
+
+    # negative when it failed (held to the end): from the failing step, t = 2.99 s
+    held_negative = np.full(n, 5.0)
+    held_negative[200:] = -1.0
+    assert failed(held_negative) == pytest.approx((K - (lived - 1)) * DT)
+    # cleared at t = 1.5 s, before the failure: from t_clear
+    cleared = np.full(n, 5.0)
+    cleared[100:150] = -1.0
+    assert failed(cleared) == pytest.approx((K - 150) * DT)
+    # feasible throughout: the whole scenario (t_clear = 0)
+    assert failed(np.full(n, 5.0)) == pytest.approx(K * DT)
+    # small held error after a failure (a ground strike on the reference): still censored
+    err[-1] = [0.0, 0.0, 0.01]
+    assert failed(held_negative) == pytest.approx((K - (lived - 1)) * DT)

@@ -57,13 +57,22 @@ def test_one_step_model_matches_an_exact_integration(tau):
         np.testing.assert_allclose(a * t0 + (1 - a) * u, exact[6:], atol=1e-9)
 
 
-def test_qp_predicts_the_first_step_of_the_plant():
+@pytest.mark.parametrize(
+    "plant", [{}, {"damping": 5.0, "extra_force": (1.5, -2.0, 0.5)}], ids=["bare", "damped"]
+)
+def test_qp_predicts_the_first_step_of_the_plant(plant):
     """The solved QP's x₁ is where the env puts the payload after the command u₀.
 
     On the true plant (``mpc-oracle``: no observer lag in the loop) and solved to 1e-9,
-    what is left is the model's own error: W frozen over the step.
+    what is left is the model's own error: W frozen over the step and, with ``[plant]
+    damping`` c, the force −c·q̇ held over the step: c/m·|q̈|·dt³/6, ≤ 1.7e-6 m for
+    |q̈| ≤ 10 m/s². Leaving −c·q̇ out of the model force puts x₁ off by ½dt²·c·|q̇|/m
+    (1.6e-5 m here).
     """
     spec = calm(Hover(), duration=0.5, offset=(0.05, -0.02, 0.03))
+    spec = replace(spec, plant=replace(spec.plant, **plant))
+    c = spec.plant.damping
+    atol = 1e-6 + c / spec.plant.mass * 10.0 * DT**3 / 6
     envs = cable_env.vector_env.CableRobotVectorEnv(1, scenario=spec)
     policy = make_policy(
         "mpc-oracle", params=spec.nominal, dt=DT, true_params=spec.plant, eps=1e-9,
@@ -78,7 +87,7 @@ def test_qp_predicts_the_first_step_of_the_plant():
         q_ref = cable_env.decode_observation(obs)
         q_pred = (q_ref["error"] + q_ref["position"])[0] + q_ref["ref_velocity"][0] * DT
         obs, _, _, _, info = envs.step(action)
-        np.testing.assert_allclose(q_pred + x1[:3] / 1000, info["q"][0], atol=1e-6)
+        np.testing.assert_allclose(q_pred + x1[:3] / 1000, info["q"][0], atol=atol)
 
 
 def test_problem_is_built_once_and_only_updated(monkeypatch):
@@ -100,7 +109,7 @@ def test_problem_is_built_once_and_only_updated(monkeypatch):
     policy = make_policy("mpc", params=spec.nominal, dt=DT)
     rollout(policy, spec, [0, 1])
     assert calls == {"setup": 2, "solve": 2 * spec.steps}
-    assert policy.failures == 0
+    np.testing.assert_array_equal(policy.solver_failures, [0, 0])
 
 
 def test_bounds_hold_exactly_and_bind_on_a_large_offset():
@@ -166,3 +175,37 @@ def test_bad_mpc_settings_are_clear_errors():
     with pytest.raises(ValueError, match="privileged"):
         make_policy("mpc-oracle", params=P, dt=DT).predict(np.zeros(22, dtype=np.float32))
     assert NU == 4
+
+
+def test_an_infeasible_reference_is_not_the_mpcs_own_clipping():
+    """In a wind beyond the winches' capacity the reference allocation clips, the QP's
+    command meets its hard bounds: ``last_feasible`` reports the latter (True)."""
+    spec = replace(calm(Hover(), duration=0.2), wind=WindSpec(base=45.0, heading_deg=0.0))
+    policy = make_policy("mpc", params=spec.nominal, dt=DT)
+    envs = cable_env.vector_env.CableRobotVectorEnv(1, scenario=spec)
+    obs, info = envs.reset(seed=[0])
+    assert info["reference_margin_n"][0] < 0  # no bounded tensions hold the reference
+    policy.reset(1)
+    for k in range(10):
+        obs, _, _, _, info = envs.step(policy.predict(obs, episode_start=np.array([k == 0])))
+        assert policy.last_feasible.tolist() == [True]
+    np.testing.assert_array_equal(policy.solver_failures, [0])
+
+
+def test_unsolved_qps_are_counted_per_robot_and_clipping_is_reported(monkeypatch):
+    spec = calm(Hover(), duration=0.1, offset=(0.2, 0.0, 0.0))
+    capped = make_policy("mpc", params=spec.nominal, dt=DT, max_iter=1)
+    rollout(capped, spec, [0, 1])
+    # one iteration never meets eps = 1e-5: every step of both robots is counted
+    np.testing.assert_array_equal(capped.solver_failures, [spec.steps, spec.steps])
+    # a first command 1 N above T_max is clipped: the controller's own clipping
+    policy = make_policy("mpc", params=spec.nominal, dt=DT)
+    policy.reset(1)
+    envs = cable_env.vector_env.CableRobotVectorEnv(1, scenario=spec)
+    obs, _ = envs.reset(seed=[0])
+    monkeypatch.setattr(
+        MPC, "_solve_one", lambda self, i, *a: np.full(4, spec.nominal.tension_max + 1.0)
+    )
+    policy.predict(obs, episode_start=np.array([True]))
+    assert policy.last_feasible.tolist() == [False]
+    np.testing.assert_array_equal(policy.last_command, np.full((1, 4), P.tension_max))

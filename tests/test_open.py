@@ -277,6 +277,7 @@ def test_a_merged_entry_equals_the_same_policy_run_in_the_leaderboard(tmp_path, 
     assert doc["policies"] == full["policies"]
     assert doc["ranking"] == full["ranking"] and doc["scenarios"] == full["scenarios"]
     assert doc["meta"]["merged"][0]["policy"] == "pid"
+    assert doc["policies"]["pid"]["privileged"] is False  # the registry's, not the file's
     assert "pid" in (merged / "leaderboard.md").read_text()
     assert "pid" in (merged / "leaderboard.csv").read_text()
 
@@ -291,6 +292,10 @@ def test_a_merged_entry_equals_the_same_policy_run_in_the_leaderboard(tmp_path, 
             "scenario 'paper' differs",
         ),
         "pid": (json.loads((tmp_path / "pid.json").read_text()), "already on the leaderboard"),
+        "preset": (
+            {**entry, "meta": {**entry["meta"], "preset": "paper"}},
+            "scored with --preset paper",
+        ),
     }
     for name, (content, needle) in cases.items():
         path = tmp_path / f"bad-{name}.json"

@@ -6,10 +6,12 @@ starts; every output goes through :mod:`cable_env.bench.files`.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import stat
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -157,6 +159,50 @@ def test_write_together_defers_ctrl_c_until_the_whole_set_is_replaced(tmp_path, 
         write_together({p: "new" for p in paths})
     assert [p.read_text() for p in paths] == ["new", "new", "new"]
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in paths)
+
+
+def test_write_together_refuses_a_fifo_nobody_reads_before_replacing_anything(tmp_path):
+    fifo, regular = tmp_path / "pipe", tmp_path / "leaderboard.md"
+    os.mkfifo(fifo)
+    regular.write_text("old")
+    outcome: list[BaseException | None] = []
+
+    def attempt() -> None:
+        try:
+            write_together({regular: "new", fifo: "into the pipe"})
+            outcome.append(None)
+        except BaseException as exc:  # handed to the test thread
+            outcome.append(exc)
+
+    worker = threading.Thread(target=attempt, daemon=True)
+    worker.start()
+    worker.join(timeout=10)
+    assert not worker.is_alive(), "write_together waited for a reader of the FIFO"
+    assert isinstance(outcome[0], OutputError) and "FIFO that nobody reads" in str(outcome[0])
+    assert regular.read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["leaderboard.md", "pipe"]
+
+
+def test_write_together_writes_a_read_fifo_before_deferring_the_signals(tmp_path, monkeypatch):
+    fifo, regular = tmp_path / "pipe", tmp_path / "leaderboard.md"
+    os.mkfifo(fifo)
+    got: list[bytes] = []
+    reader = threading.Thread(target=lambda: got.append(fifo.read_bytes()))
+    reader.start()
+    time.sleep(0.2)  # the reader waits in open(): the FIFO has a reader
+    real = files._signals_deferred
+    written_before: list[bool] = []
+
+    @contextlib.contextmanager
+    def deferred():  # the FIFO is written and closed before the signals are held
+        reader.join(timeout=10)
+        written_before.append(bool(got) and got[-1] == b"into the pipe")
+        with real():
+            yield
+
+    monkeypatch.setattr(files, "_signals_deferred", deferred)
+    write_together({regular: "new", fifo: "into the pipe"})
+    assert written_before == [True] and regular.read_text() == "new"
 
 
 def test_save_via_keeps_the_suffix_and_the_mode(tmp_path, umask_027):
@@ -348,6 +394,9 @@ def refuse(tmp_path, monkeypatch, capsys):
         (["--leaderboard", "--policy", "smc"], "--leaderboard does not take --policy"),
         (["--preset", "paper", "--policy", "residual"], "no gains for residual"),
         (["--leaderboard", "--preset", "paper"], "needs --policies"),
+        (["--leaderboard", "--merge", "r.json", "--preset", "paper"], "--merge takes no --preset"),
+        (["--merge", "r.json"], "--merge goes with --leaderboard"),
+        (["--ray"], "--ray goes with --leaderboard"),
         (["--seeds", "3", "3", "3"], "--seeds: 3 given more than once"),
         (["--seeds", "1", "--seeds", "1"], "--seeds: 1 given more than once"),
         (["--scenario", "paper", "--scenario", "paper"], "'paper' is given twice"),
@@ -718,3 +767,13 @@ def test_resume_falls_back_past_a_truncated_newest_checkpoint(tmp_path, capsys):
     assert len(err) == 1 and err[0].startswith(f"warning: skipping unreadable checkpoint {newest}")
     middle.write_bytes(b"")
     assert readable_checkpoints(tmp_path)[0][1] == 100
+
+
+def test_a_merged_builtin_policy_is_privileged_as_the_registry_says():
+    from agents.registry import make_any_policy
+    from cable_env.bench.board import _builtin_privileged
+
+    assert _builtin_privileged(make_any_policy, "oracle") is True
+    assert _builtin_privileged(make_any_policy, "mpc-oracle") is True
+    assert _builtin_privileged(make_any_policy, "pid") is False
+    assert _builtin_privileged(make_any_policy, "residual") is False  # needs a model

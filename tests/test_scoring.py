@@ -212,3 +212,32 @@ def test_the_tracks_are_the_audits():
     from cable_env.bench import audit
 
     assert scoring.TRACKS == audit.TRACKS
+
+
+def test_a_span_below_the_floor_is_dropped_and_counted():
+    # seed 0: span 10 − 2 = 8 (80 % of smc); seed 1: span 10 − 9.9 = 0.1 (1 % < 5 %),
+    # where pd's 9.0 would score 1000 without the floor.
+    per_seed = per_seed_of(
+        {
+            "smc": {"a": [10.0, 10.0]},
+            "oracle": {"a": [2.0, 9.9]},
+            "pd": {"a": [6.0, 9.0]},
+        }
+    )
+    res = track_scores(per_seed, {"a": "tracking"}, {"oracle": True})["pd"]["tracking"]
+    assert res["score_iqm"] == pytest.approx(50.0)
+    assert (res["score_pairs_used"], res["score_pairs_dropped"]) == (1, 1)
+    # at exactly the floor the pair is kept: span 0.5 = 5 % of 10
+    kept = normalised_scores(np.array([9.75]), np.array([10.0]), np.array([9.5]))
+    assert kept == pytest.approx([50.0])
+    assert np.isnan(normalised_scores(np.array([9.9]), np.array([10.0]), np.array([9.6]))[0])
+    assert scoring.MIN_SCORE_SPAN == 0.05
+
+
+def test_the_seed_lists_must_agree_not_only_their_number():
+    per_seed = per_seed_of({"msmc": {"a": [1.0, 2.0]}, "pd": {"a": [1.0, 2.0]}})
+    seeds = {"msmc": {"a": [0, 1]}, "pd": {"a": [0, 2]}}
+    with pytest.raises(ValueError, match=r"scenario 'a': policy 'pd' was scored on seeds \[0, 2\]"):
+        track_scores(per_seed, {"a": "tracking"}, {}, seeds=seeds)
+    same = {"msmc": {"a": [0, 1]}, "pd": {"a": [0, 1]}}
+    assert track_scores(per_seed, {"a": "tracking"}, {}, seeds=same)["pd"]["tracking"]["rank"]

@@ -4,7 +4,8 @@ No controller is involved. For each evaluation seed the scenario's true wind
 (:func:`cable_env.preview.wind_series`, the very wind the environment blows with that
 seed) acts on a payload that follows the reference exactly; the cable force it needs,
 
-    f(t) = m q̈_d + m g e_z − F_w(V_w, q̇_d)        (true plant),
+    f(t) = m q̈_d + m g e_z − F_w(V_w, q̇_d) + c q̇_d − F_ext        (true plant:
+    damping c and extra force F_ext, zero unless the scenario's plant sets them),
 
 is compared with what the cables can produce at q_d(t) (:mod:`cable_env.capacity`). A
 negative capacity margin at some step means no bounded tensions hold the payload on the

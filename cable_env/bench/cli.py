@@ -1,8 +1,11 @@
-"""What ``evaluate.py`` does once its arguments are parsed (``DESIGN.md`` §10).
+"""What ``evaluate.py`` does once its arguments are parsed (``DESIGN.md`` §10): the
+flags, their checks and the dispatch, and the run of one policy (table, JSON, figures).
 
-Kept apart from the policies: the caller passes a factory
-``make_policy(name, params, dt, model, preset)`` and the list of registered names, so
-this module needs neither the baselines nor the learned agents.
+The leaderboard, ``--merge`` and ``--ray`` are in :mod:`cable_env.bench.board`, the
+audit command in :mod:`cable_env.bench.audit_command`. Kept apart from the policies: the
+caller passes a factory ``make_policy(name, params, dt, model, preset)`` and the list of
+registered names, so this module needs neither the baselines nor the learned agents.
+The scenarios and seeds are parsed once per command and handed down.
 """
 
 from __future__ import annotations
@@ -16,16 +19,9 @@ from typing import Any
 
 from cable_env.bench.evaluation import DEFAULT_SEEDS, evaluate, rollout, scenario_hash
 from cable_env.bench.files import check_output_dir, check_output_file
+from cable_env.bench.memory import memory_available as _memory_available
 from cable_env.bench.metrics import aggregate
-from cable_env.bench.reporting import (
-    format_table,
-    leaderboard_doc,
-    plot_scenario,
-    run_meta,
-    write_atomic,
-    write_leaderboard,
-)
-from cable_env.bench.scoring import BASELINE, REFERENCE, TRACKS
+from cable_env.bench.reporting import format_table, plot_scenario, run_meta, write_atomic
 from cable_env.scenarios import (
     DEFAULT_SCENARIO,
     load_scenario,
@@ -47,6 +43,7 @@ class _OneLineParser(argparse.ArgumentParser):
 
 
 DEFAULT_POLICY = "msmc"
+DEFAULT_PRESET = "tuned"
 DEFAULT_OUT = "leaderboard"
 # Bytes a rollout keeps per robot and control step (19 float64 trace values and a flag,
 # see ``evaluation.rollout``), doubled for the figures' recorded runs.
@@ -60,9 +57,10 @@ def build_parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--policy", default=None, help=f"policy to evaluate (default: {DEFAULT_POLICY})")
     p.add_argument(
         "--preset",
-        default="tuned",
+        default=None,
         choices=["tuned", "paper"],
-        help="gain preset of the classical controllers",
+        help=f"gain preset of the classical controllers (default: {DEFAULT_PRESET}; "
+        "--merge takes the leaderboard's)",
     )
     # "extend": a repeated flag adds to the list (one --scenario-file per file works).
     p.add_argument(
@@ -176,6 +174,17 @@ def _paper_gain_policies() -> set[str] | None:
 
 def _check_flags(args: argparse.Namespace) -> None:
     """Refuse flags that do not go together, so none is ignored silently."""
+    if args.merge is not None:
+        if not args.leaderboard:
+            raise ValueError("--merge goes with --leaderboard (it adds an entry to one)")
+        if args.preset is not None:
+            raise ValueError(
+                "--merge takes no --preset: the entry is scored with the leaderboard's "
+                "preset (its meta), and a results file of another preset is refused"
+            )
+        return
+    if args.ray and not args.leaderboard:
+        raise ValueError("--ray goes with --leaderboard (one policy runs in one process)")
     if args.leaderboard:
         given = [
             flag
@@ -227,18 +236,6 @@ def _check_outputs(args: argparse.Namespace) -> None:
         check_output_dir(args.out)
 
 
-def _memory_available() -> int | None:
-    """Bytes of memory available now (Linux ``MemAvailable``), None if unknown."""
-    try:
-        with open("/proc/meminfo", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    return None
-
-
 def _check_memory(scenarios: Sequence[Any], seeds: Sequence[int], figures: bool) -> None:
     """Estimate the traces of the largest scenario before allocating them."""
     available = _memory_available()
@@ -282,7 +279,12 @@ def _probe_policy(make_policy: PolicyFactory, name: str, spec: Any, seed: int) -
         obs, info = envs.reset(seed=[seed])
         policy.reset(1)
         action = np.asarray(
-            policy.predict(obs, deterministic=True, episode_start=np.ones(1, bool), info=info)
+            policy.predict(
+                obs,
+                deterministic=True,
+                episode_start=np.ones(1, bool),
+                info=info if getattr(policy, "privileged", False) else None,
+            )
         )
     finally:
         envs.close()
@@ -309,59 +311,6 @@ def _audits(scenarios: Sequence[Any], seeds: Sequence[int]) -> dict[str, Any]:
     from cable_env.bench.audit import audit_scenario
 
     return {spec.name: audit_scenario(spec, seeds) for spec in scenarios}
-
-
-def _ray_part(make_policy, name, spec, seeds, model, preset, audit, cwd):
-    """One (policy, scenario) cell of the leaderboard on a Ray worker: the serial calls."""
-    import os
-
-    os.chdir(cwd)  # relative model paths and user modules resolve as on the driver
-    policy = make_policy(
-        name, spec.nominal, spec.plant.dt, model=model, preset=preset, true_params=spec.plant
-    )
-    return evaluate(policy, [spec], seeds, audits={spec.name: audit})
-
-
-def _ray_grid(address, entries, scenarios, seeds, make_policy, args, audits, bar):
-    """``--ray``: every (policy, scenario) as a Ray task; ``{policy: {scenario: part}}``."""
-    import os
-
-    import ray
-    from ray.exceptions import RayError, RayTaskError
-
-    started = not ray.is_initialized()
-    if started:
-        ray.init(address=None if address == "local" else address, include_dashboard=False)
-    try:
-        task = ray.remote(_ray_part)
-        cells = {}
-        for name in entries:
-            model = args.model if name == "residual" else None
-            for spec in scenarios:
-                ref = task.remote(
-                    make_policy, name, spec, seeds, model, args.preset, audits[spec.name],
-                    os.getcwd(),
-                )  # fmt: skip
-                cells[ref] = (name, spec.name)
-        parts: dict[str, dict[str, Any]] = {name: {} for name in entries}
-        pending = list(cells)
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            try:
-                part = ray.get(done[0])
-            except RayTaskError as exc:  # the worker's own error, without Ray's traceback
-                name, scenario = cells[done[0]]
-                raise ValueError(f"scenario {scenario!r} ({name}): {exc.cause}") from None
-            except RayError as exc:
-                raise ValueError(f"--ray: {type(exc).__name__}: {exc}") from None
-            name, scenario = cells[done[0]]
-            parts[name][scenario] = part
-            if bar is not None:
-                bar.update(1)
-    finally:
-        if started:
-            ray.shutdown()
-    return parts
 
 
 def _evaluate_policy(
@@ -419,19 +368,29 @@ def run_evaluate(
     together, seeds, scenarios (files read, names unique, sizes bounded), output paths
     and the memory of the traces. Any refusal is one ``error: ...`` line and status 2.
     """
+    from cable_env.bench import audit_command
+
     try:
         if args.audit:
-            return _audit(args)
+            audit_command.check_audit_flags(args)
+            seeds = _seeds(args)
+            if args.json is not None:
+                check_output_file(args.json)
+            return audit_command.run_audit(args, _scenarios(args, default_split=None), seeds)
         _check_flags(args)
         if args.leaderboard:
             args.out = DEFAULT_OUT if args.out is None else args.out
         elif args.policy is None:
             args.policy = DEFAULT_POLICY
+        if args.merge is not None:  # the entry brings its scenarios, seeds and preset
+            _check_outputs(args)
+            return _run(args, make_policy, list(policy_names), [], [])
+        args.preset = DEFAULT_PRESET if args.preset is None else args.preset
         seeds = _seeds(args)
         _check_outputs(args)
         scenarios = _scenarios(args, default_split="test" if args.leaderboard else None)
         _check_memory(scenarios, seeds, figures=args.plot is not None)
-        return _run(args, make_policy, list(policy_names))
+        return _run(args, make_policy, list(policy_names), scenarios, seeds)
     except KeyboardInterrupt:
         print("interrupted: files written before stay as they were", file=sys.stderr)
         return 130
@@ -443,17 +402,22 @@ def run_evaluate(
         return 2
 
 
-def _run(args, make_policy: PolicyFactory, names: list[str]) -> int:
+def _run(
+    args: argparse.Namespace,
+    make_policy: PolicyFactory,
+    names: list[str],
+    scenarios: list[Any],
+    seeds: list[int],
+) -> int:
+    """Dispatch a checked command; ``scenarios`` and ``seeds`` are parsed already."""
+    from cable_env.bench import board
+
     if args.merge is not None:
-        return _merge(args)
-    seeds = _seeds(args)
-    if args.ray and not args.leaderboard:
-        raise ValueError("--ray goes with --leaderboard (one policy runs in one process)")
+        return board.merge(args, make_policy, names)
     if args.leaderboard:
-        return _leaderboard(args, make_policy, names, seeds)
+        return board.leaderboard(args, make_policy, names, scenarios, seeds)
     if args.policy not in names and not _is_user_policy(args.policy):
         raise ValueError(f"unknown policy {args.policy!r}; available: {', '.join(names)}")
-    scenarios = _scenarios(args, default_split=None)
     if _is_user_policy(args.policy):
         _probe_policy(make_policy, args.policy, scenarios[0], seeds[0])
     t0 = time.perf_counter()
@@ -463,6 +427,7 @@ def _run(args, make_policy: PolicyFactory, names: list[str]) -> int:
             args.policy, scenarios, seeds, make_policy, args.model, args.preset, bar, audits
         )
     result["meta"] = run_meta(seeds, {s.name: scenario_hash(s) for s in scenarios})
+    result["meta"]["preset"] = args.preset
     result["meta"]["wall_time_s"] = round(time.perf_counter() - t0, 1)
     print(
         f"policy {args.policy} ({args.preset} gains), seeds {' '.join(map(str, seeds))}, "
@@ -490,241 +455,4 @@ def _run(args, make_policy: PolicyFactory, names: list[str]) -> int:
                 records[name] = rollout(policy, spec, seeds[:1], record=True).record
             plot_scenario(args.plot, spec.name, records)
         print(f"wrote figures into {args.plot}")
-    return 0
-
-
-def _print_ranking(doc: dict[str, Any]) -> None:
-    """The headline of each track that has scenarios, one line per policy."""
-    formats = {
-        "tracking": (
-            ("rmse_ratio_gmean", "RMSE ratio", 1.0, ".3g"),
-            ("tv_ratio_gmean", "TV ratio", 1.0, ".3g"),
-        ),
-        "reaching": (
-            ("reach_time_s", "reach [s]", 1.0, ".3g"),
-            ("rmse_after_reach_m", "RMSE after [mm]", 1000.0, ".3g"),
-        ),
-        "survival": (
-            ("failure_rate", "failures", 1.0, ".2f"),
-            ("max_excursion_m", "max exc. [mm]", 1000.0, ".0f"),
-        ),
-    }
-    for track in TRACKS:
-        if not any(e["track"] == track for e in doc["scenarios"].values()):
-            continue
-        print(f"{track}:")
-        for name in doc["ranking"][track]:
-            entry = doc["policies"][name]["tracks"][track]
-            rank = "-" if entry["rank"] is None else str(entry["rank"])
-            cells = "  ".join(
-                f"{label} {'-' if entry[key] is None else format(scale * entry[key], fmt):>8}"
-                for key, label, scale, fmt in formats[track]
-            )
-            print(f"  {rank:>2}  {name:<14}  {cells}")
-
-
-def _leaderboard(args, make_policy: PolicyFactory, names: list[str], seeds: list[int]) -> int:
-    scenarios = _scenarios(args, default_split="test")
-    entries = [n for n in names if n != "residual" or args.model]
-    if args.policies:
-        unknown = [n for n in args.policies if n not in names and not _is_user_policy(n)]
-        if unknown:
-            raise ValueError(f"unknown policy {unknown[0]!r}; available: {', '.join(names)}")
-        entries = list(dict.fromkeys(args.policies))
-    for name in entries:
-        if _is_user_policy(name):
-            _probe_policy(make_policy, name, scenarios[0], seeds[0])
-    # The aggregates are ratios to msmc and scores between smc and the best privileged
-    # policy: a leaderboard of other policies still runs the two references.
-    added = [n for n in (REFERENCE, BASELINE) if n not in entries and n in names]
-    entries += added
-    if added:
-        print(f"added the reference policies {', '.join(added)} (the aggregates need them)")
-    t0 = time.perf_counter()
-    audits = _audits(scenarios, seeds)
-    results = {}
-    with _progress(len(entries) * len(scenarios), "leaderboard") as bar:
-        ray_parts = None
-        if args.ray:
-            ray_parts = _ray_grid(
-                args.ray, entries, scenarios, seeds, make_policy, args, audits, bar
-            )
-        for name in entries:
-            model = args.model if name == "residual" else None
-            results[name] = _evaluate_policy(
-                name, scenarios, seeds, make_policy, model, args.preset,
-                None if args.ray else bar, audits, None if ray_parts is None else ray_parts[name],
-            )  # fmt: skip
-    meta = run_meta(seeds, {s.name: scenario_hash(s) for s in scenarios})
-    meta["episodes_per_policy"] = len(scenarios) * len(seeds)
-    meta["scenarios"] = [s.name for s in scenarios]
-    meta["preset"] = args.preset
-    meta["wall_time_s"] = round(time.perf_counter() - t0, 1)
-    doc = leaderboard_doc(results, meta)
-    paths = write_leaderboard(args.out, results, meta, doc=doc)
-    _print_ranking(doc)
-    print(
-        f"{len(entries)} policies × {len(scenarios)} scenarios × {len(seeds)} seeds in "
-        f"{meta['wall_time_s']} s; wrote {', '.join(str(p) for p in paths)}"
-    )
-    return 0
-
-
-def _read_json(path: Any, what: str) -> dict[str, Any]:
-    try:
-        with open(path, encoding="utf-8") as f:
-            doc = json.load(f)
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read {what} ({exc.strerror})") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: {what} is not JSON ({exc})") from None
-    if not isinstance(doc, dict):
-        raise ValueError(f"{path}: {what} is not a JSON object")
-    return doc
-
-
-def _merge_mismatch(board: dict[str, Any], entry: dict[str, Any]) -> str | None:
-    """The first way ``entry`` was not scored like ``board``: scenarios, hashes, seeds."""
-    want = board["meta"].get("scenario_hashes") or {
-        n: e.get("scenario_hash") for n, e in board["scenarios"].items()
-    }
-    got = entry["meta"].get("scenario_hashes") or {
-        n: e.get("scenario_hash") for n, e in entry["scenarios"].items()
-    }
-    for name, digest in want.items():
-        if name not in got:
-            return f"it has no result on the leaderboard's scenario {name!r}"
-        if got[name] != digest:
-            return (
-                f"scenario {name!r} differs: hash {str(got[name])[:12]}… against the "
-                f"leaderboard's {str(digest)[:12]}…"
-            )
-    extra = [n for n in got if n not in want]
-    if extra:
-        return f"scenario {extra[0]!r} is not on the leaderboard"
-    seeds, board_seeds = entry["meta"].get("seeds"), board["meta"].get("seeds")
-    if seeds != board_seeds:
-        return f"seeds {seeds} differ from the leaderboard's {board_seeds}"
-    for name, scenario in board["scenarios"].items():
-        if entry["scenarios"][name].get("seeds") != scenario.get("seeds"):
-            return f"scenario {name!r} was scored on other seeds than the leaderboard's"
-    return None
-
-
-def _merge(args: argparse.Namespace) -> int:
-    """``--leaderboard --merge RESULTS``: add one scored policy, recompute the aggregates."""
-    import hashlib
-    from pathlib import Path
-
-    from cable_env.bench.reporting import results_from_leaderboard
-
-    if not args.leaderboard:
-        raise ValueError("--merge goes with --leaderboard (it adds an entry to one)")
-    given = [
-        f"--{k.replace('_', '-')}"
-        for k in ("policies", "scenario", "scenario_file", "split", "seeds", "model", "ray")
-        if getattr(args, k, None) not in (None, False)
-    ]
-    if given:
-        raise ValueError(
-            f"--merge takes no {'/'.join(given)}: the entry brings its own scenarios and seeds"
-        )
-    board_path = Path(args.out) / "leaderboard.json"
-    if not board_path.is_file():
-        raise ValueError(f"--merge: no leaderboard to add to ({board_path} not found)")
-    board = _read_json(board_path, "the leaderboard")
-    entry = _read_json(args.merge, "the results file")
-    missing = [k for k in ("policy", "scenarios", "per_scenario", "per_seed", "overall", "meta")
-               if k not in entry]  # fmt: skip
-    if missing:
-        raise ValueError(
-            f"{args.merge}: not a results file of evaluate.py --json (no {missing[0]!r})"
-        )
-    if not all(k in board for k in ("meta", "scenarios", "policies")):
-        raise ValueError(f"{board_path}: not a leaderboard.json (meta, scenarios, policies)")
-    needed = ("privileged", "per_scenario", "per_seed", "overall", "episodes")
-    for policy, held in board["policies"].items():
-        lacking = [k for k in needed if k not in held]
-        if lacking:
-            raise ValueError(
-                f"{board_path}: policy {policy!r} has no {lacking[0]!r} (a leaderboard "
-                "written before per-seed values were kept); run it again to merge into it"
-            )
-    name = str(entry["policy"])
-    if name in board["policies"]:
-        raise ValueError(f"--merge: policy {name!r} is already on the leaderboard in {args.out}")
-    mismatch = _merge_mismatch(board, entry)
-    if mismatch is not None:
-        raise ValueError(f"--merge: {args.merge} does not match the leaderboard: {mismatch}")
-    results = results_from_leaderboard(board)
-    results[name] = {
-        key: entry[key]
-        for key in ("policy", "scenarios", "per_scenario", "per_seed", "overall", "episodes")
-        if key in entry
-    }
-    results[name]["privileged"] = bool(entry.get("privileged", False))
-    results[name].setdefault(
-        "episodes", sum(int(e.get("episodes", 0)) for e in entry["scenarios"].values())
-    )
-    if entry.get("provenance") is not None:
-        results[name]["provenance"] = entry["provenance"]
-    meta = {
-        k: v
-        for k, v in board["meta"].items()
-        if k not in ("reference", "baseline", "bootstrap")  # leaderboard_doc adds them again
-    }
-    with open(args.merge, "rb") as f:
-        digest = hashlib.sha256(f.read()).hexdigest()
-    meta["merged"] = [
-        *meta.get("merged", []),
-        {
-            "policy": name,
-            "results_file": str(args.merge),
-            "sha256": digest,
-            "git_sha": entry["meta"].get("git_sha"),
-        },
-    ]
-    doc = leaderboard_doc(results, meta)
-    paths = write_leaderboard(args.out, results, meta, doc=doc)
-    _print_ranking(doc)
-    print(f"merged {name} into {len(results) - 1} policies; wrote {', '.join(map(str, paths))}")
-    return 0
-
-
-# Flags that choose or run a policy: the audit involves none.
-_NOT_WITH_AUDIT = ("policy", "leaderboard", "model", "plot", "policies", "out")
-
-
-def _audit(args: argparse.Namespace) -> int:
-    """``--audit``: the reference's capacity margin per scenario and seed, and the tracks."""
-    from cable_env.bench.audit import audit_scenario, format_audit_table
-
-    given = [f"--{k}" for k in _NOT_WITH_AUDIT if getattr(args, k, None) not in (None, False)]
-    if given:
-        raise ValueError(f"--audit involves no policy and takes no {'/'.join(given)}")
-    seeds = _seeds(args)
-    if args.json is not None:
-        check_output_file(args.json)
-    scenarios = _scenarios(args, default_split=None)
-    t0 = time.perf_counter()
-    audits = [audit_scenario(spec, seeds) for spec in scenarios]
-    print(
-        f"audit (the reference in the true wind, true plant; no controller), seeds "
-        f"{' '.join(map(str, seeds))}, {time.perf_counter() - t0:.1f} s"
-    )
-    print(format_audit_table(audits))
-    if args.json:
-        result = {
-            "scenarios": {
-                a.scenario: {
-                    "track": a.track,
-                    "initial_offset_m": a.initial_offset_m,
-                    "audit": a.to_json(),
-                }
-                for a in audits
-            },
-            "meta": run_meta(seeds, {s.name: scenario_hash(s) for s in scenarios}),
-        }
-        write_atomic(args.json, json.dumps(result, indent=2) + "\n")
-        print(f"wrote {args.json}")
     return 0

@@ -4,8 +4,9 @@ A policy is anything with ``reset(num_envs)`` and ``predict(obs, deterministic,
 episode_start, info)`` returning tension actions (:class:`baselines.policy.Policy`).
 All seeds of a scenario run together as one native vector env, robot i seeded with
 ``seeds[i]`` exactly as a single env ``reset(seed=seeds[i])`` would be. Actions are
-deterministic. ``info`` is handed to ``predict`` so that a policy declared privileged
-(the oracle) can read the true wind; every other policy ignores it.
+deterministic. The env's ``info`` (true state, true wind force) is handed to ``predict``
+only for a policy that declares ``privileged = True`` (``oracle``, ``mpc-oracle``; marked
+† on the leaderboard); every other policy gets ``info=None``.
 
 Each episode's physics feasibility comes from the scenario's audit
 (:mod:`cable_env.bench.audit`: the reference wrench's capacity margin on the step grid,
@@ -133,8 +134,13 @@ def rollout(
     steps = np.zeros(n, dtype=np.int64)
     failed = np.zeros(n, dtype=bool)
     start = np.ones(n, dtype=bool)
+    # The env's info carries the true state and wind force: only a policy that declares
+    # itself privileged (marked † on the leaderboard) may read it.
+    privileged = bool(getattr(policy, "privileged", False))
     for k in range(max_steps):
-        action = policy.predict(obs, deterministic=True, episode_start=start, info=info)
+        action = policy.predict(
+            obs, deterministic=True, episode_start=start, info=info if privileged else None
+        )
         start[:] = False
         obs, reward, terminated, truncated, info = envs.step(action)
         buf["error"][k] = info["q_ref"] - info["q"]

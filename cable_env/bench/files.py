@@ -97,12 +97,34 @@ def _write_fd(fd: int, data: bytes) -> None:
         view = view[os.write(fd, view) :]
 
 
-def _write_in_place(target: Path, data: bytes, shown: str | Path) -> None:
-    """Write into a device or FIFO without replacing it (no truncation of a device)."""
+def _open_in_place(target: Path, shown: str | Path, reader_now: bool) -> int:
+    """Open a device or FIFO for writing (no truncation of a device).
+
+    With ``reader_now`` a FIFO is opened with O_NONBLOCK: one that nobody reads is an
+    error now (ENXIO) instead of an open that waits for a reader forever; the descriptor
+    is then made blocking again for the write.
+    """
+    flags = os.O_WRONLY
+    fifo = False
+    with contextlib.suppress(OSError):  # gone meanwhile: the open below reports it
+        fifo = stat.S_ISFIFO(os.stat(target).st_mode)
     try:
-        fd = os.open(target, os.O_WRONLY)
+        fd = os.open(target, flags | (os.O_NONBLOCK if fifo and reader_now else 0))
     except OSError as exc:
+        if exc.errno == errno_codes.ENXIO and fifo:
+            raise OutputError(shown, "it is a FIFO that nobody reads", exc.errno) from exc
         raise OutputError(shown, _reason(exc), exc.errno) from exc
+    if fifo and reader_now:
+        os.set_blocking(fd, True)
+    return fd
+
+
+def _write_in_place(
+    target: Path, data: bytes, shown: str | Path, fd: int | None = None, reader_now: bool = False
+) -> None:
+    """Write into a device or FIFO without replacing it (``fd``: opened already)."""
+    if fd is None:
+        fd = _open_in_place(target, shown, reader_now)
     try:
         _write_fd(fd, data)
     except OSError as exc:
@@ -219,9 +241,11 @@ def write_together(files: Mapping[str | Path, str | bytes]) -> list[Path]:
     """Replace a set of files so that a Ctrl-C or SIGTERM cannot leave old and new mixed.
 
     Every temporary file is written first (an error there leaves every target as it
-    was); then the renames run with SIGINT/SIGTERM deferred. A SIGKILL or power loss
-    during the renames can still leave some targets new and the rest old (see the
-    module docstring); every file is whole either way.
+    was); devices and FIFOs, which are written in place and cannot be undone, come next,
+    with the signals still live (a FIFO must have a reader already: a write that blocks
+    stays interruptible by Ctrl-C); then the renames run with SIGINT/SIGTERM deferred.
+    A SIGKILL or power loss during the renames can still leave some targets new and the
+    rest old (see the module docstring); every file is whole either way.
 
     Args:
         files: output path → its whole new content.
@@ -230,7 +254,9 @@ def write_together(files: Mapping[str | Path, str | bytes]) -> list[Path]:
         The files written, in the order given (symlinks resolved).
 
     Raises:
-        OutputError: a file or its folder cannot be written; nothing was replaced.
+        OutputError: a file or its folder cannot be written. Raised while staging or
+            writing a device/FIFO, no regular file was replaced; raised by a rename (rare:
+            every folder was checked when staging), the files renamed before it are new.
     """
     plan: list[tuple[str | Path, Path, bytes]] = []
     seen: set[Path] = set()
@@ -249,11 +275,12 @@ def write_together(files: Mapping[str | Path, str | bytes]) -> list[Path]:
                 raise OutputError(shown, "it is a folder", errno_codes.EISDIR)
             else:
                 staged.append((shown, target, None, payload))
+        for shown, target, tmp, payload in staged:
+            if tmp is None:
+                _write_in_place(target, payload, shown, reader_now=True)
         with _signals_deferred():
-            for shown, target, tmp, payload in staged:
-                if tmp is None:
-                    _write_in_place(target, payload, shown)
-                else:
+            for shown, target, tmp, _ in staged:
+                if tmp is not None:
                     _commit(tmp, target, shown)
     finally:
         for _, _, tmp, _ in staged:

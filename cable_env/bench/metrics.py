@@ -126,18 +126,24 @@ def settling_time(err_norm: np.ndarray, dt: float, band: float = SETTLING_BAND_M
 def rmse_after_reach(err_norm: np.ndarray, band: float = SETTLING_BAND_M) -> float:
     """RMS of ‖e‖ over the steps after the last one outside ``band``.
 
-    An episode whose last step is outside the band never reached: its whole-episode RMS
-    is returned, so not reaching is never scored better than reaching late.
+    An episode whose last step is outside the band never reached: it is censored at
+    max(whole-episode RMS, ``band``). Every step after a reach is within the band, so a
+    reaching episode scores at most ``band``: not reaching is never scored better than
+    reaching late.
     """
     outside = np.flatnonzero(err_norm > band)
     after = err_norm[outside[-1] + 1 :] if outside.size else err_norm
     if after.size == 0:
-        after = err_norm
+        return max(float(np.sqrt(np.mean(err_norm**2))), band)
     return float(np.sqrt(np.mean(after**2)))
 
 
 def recovery_time(
-    err_norm: np.ndarray, margin: np.ndarray, dt: float, band: float = RECOVERY_BAND_M
+    err_norm: np.ndarray,
+    margin: np.ndarray,
+    dt: float,
+    band: float = RECOVERY_BAND_M,
+    failed_at: float | None = None,
 ) -> float:
     """Time from the end of the last negative-margin stretch until ‖e‖ ≤ band for good.
 
@@ -146,9 +152,17 @@ def recovery_time(
     time is max(0, t_back − t_clear): 0 when the error is back within the band by the
     time the wind becomes holdable again (or never left it), and censored at the end of
     the episode, t_K − t_clear, when the error never comes back.
+
+    A failed episode (``failed_at``: the time its failing step started, s) never
+    recovered, whatever its held error and margin say: it is censored at t_K − t_clear,
+    or t_K − ``failed_at`` when the margin does not clear before the end (a held env
+    margin, negative at the failure), so it is never 0.
     """
     negative = np.flatnonzero(~(np.asarray(margin) >= 0.0))  # NaN counts as infeasible
     t_clear = float((negative[-1] + 1) * dt) if negative.size else 0.0
+    if failed_at is not None:
+        t_end = len(err_norm) * dt
+        return t_end - (t_clear if t_clear < t_end else min(failed_at, t_end - dt))
     return max(0.0, settling_time(err_norm, dt, band) - t_clear)
 
 
@@ -252,7 +266,9 @@ def episode_metrics(tr: EpisodeTrace) -> dict[str, float]:
         "settling_time_s": settling_time(norm, dt),
         "rmse_after_reach_m": rmse_after_reach(norm),
         "time_beyond_10cm_s": float(np.count_nonzero(norm > RECOVERY_BAND_M) * dt),
-        "recovery_time_s": recovery_time(norm, margin, dt),
+        "recovery_time_s": recovery_time(
+            norm, margin, dt, failed_at=(lived - 1) * dt if tr.failed else None
+        ),
         "tension_tv_n_per_s": float(np.abs(np.diff(cmd, axis=0)).sum() / duration),
         "tension_hf_fraction": high_frequency_fraction(tr.tensions_cmd, dt),
         "tension_min_n": float(tr.tensions.min()),

@@ -156,6 +156,7 @@ def leaderboard_doc(
         {n: e["track"] for n, e in scenarios.items()},
         privileged,
         seed=seed,
+        seeds={p: {n: e["seeds"] for n, e in r["scenarios"].items()} for p, r in results.items()},
     )
     policies = {}
     for p, res in results.items():

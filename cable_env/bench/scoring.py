@@ -10,8 +10,9 @@ built from per-(scenario, seed) quantities that are comparable across scenarios:
 - ``score``: 100 (RMSE_smc − RMSE) / (RMSE_smc − RMSE_best-privileged), 0 at classical
   SMC and 100 at the best privileged policy of that (scenario, seed), aggregated as an
   interquartile mean (IQM: the mean of the middle 50 %, robust to a few wild episodes).
-  A (scenario, seed) where no privileged policy beats ``smc`` has no scale and is left
-  out of the score;
+  A (scenario, seed) whose span RMSE_smc − RMSE_best-privileged is below
+  :data:`MIN_SCORE_SPAN` × RMSE_smc has no usable scale and is left out of the score
+  (the tracking entry counts ``score_pairs_used`` and ``score_pairs_dropped``);
 - ``prob_improvement``: per scenario, the probability that a random episode of the
   policy has a lower RMSE than a random episode of ``msmc`` (ties count ½; the
   Mann-Whitney statistic), averaged over scenarios.
@@ -30,7 +31,8 @@ Ranking within a track (:func:`rank`): by the headline, lower first; headlines e
 three significant digits (the precision of the ratios in the tables) are ordered by the
 secondary metric (the TV ratio for tracking, the RMSE after reach for reaching, the max
 excursion for survival); policies equal in both, to three significant digits, share a
-rank (competition ranking: 1, 1, 3) and are listed by name. A policy without a headline (its reference was not run) is not ranked.
+rank (competition ranking: 1, 1, 3) and are listed by name. A policy without a headline
+(its reference was not run) is not ranked.
 """
 
 from __future__ import annotations
@@ -64,6 +66,11 @@ BASELINE = "smc"  # score 0 of the normalised score (the paper's classical compa
 RESAMPLES = 2000
 LEVEL = 0.95
 RANK_DIGITS = 3  # significant digits of a headline in the tables; equal there = a tie
+# Smallest span RMSE_smc − RMSE_best-privileged of a scored (scenario, seed), as a fraction
+# of RMSE_smc. Below it the privileged edge over smc is of the order of the seed-to-seed
+# spread of an RMSE, and dividing by it multiplies every RMSE difference by more than 20
+# (1 % of RMSE_smc would move the score by 20 points): the score would be noise.
+MIN_SCORE_SPAN = 0.05
 
 Strata = Sequence[np.ndarray]  # one array per scenario, seeds on axis 0
 
@@ -139,12 +146,21 @@ def stratified_bootstrap(
 
 
 def normalised_scores(
-    rmse: np.ndarray, rmse_baseline: np.ndarray, rmse_best: np.ndarray
+    rmse: np.ndarray,
+    rmse_baseline: np.ndarray,
+    rmse_best: np.ndarray,
+    min_span: float = MIN_SCORE_SPAN,
 ) -> np.ndarray:
-    """100 (baseline − rmse) / (baseline − best); NaN where best is not below baseline."""
-    span = rmse_baseline - rmse_best
+    """100 (baseline − rmse) / (baseline − best); NaN where the span is too small.
+
+    The span baseline − best must be positive and at least ``min_span`` × baseline (see
+    :data:`MIN_SCORE_SPAN`); elsewhere the score is NaN (left out).
+    """
+    rmse_baseline = np.asarray(rmse_baseline, dtype=float)
+    span = rmse_baseline - np.asarray(rmse_best, dtype=float)
+    usable = (span > 0) & (span >= min_span * rmse_baseline)
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(span > 0, 100.0 * (rmse_baseline - rmse) / span, np.nan)
+        return np.where(usable, 100.0 * (rmse_baseline - rmse) / span, np.nan)
 
 
 # --------------------------------------------------------------- the tracks
@@ -161,6 +177,7 @@ def _values(per_seed, policy, scenario, metric) -> np.ndarray:
 def _tracking(per_seed, policy, scenarios, privileged, reference, baseline, seed) -> dict:
     ref_ok = reference in per_seed
     ratios, tv_ratios, pairs, scores = [], [], [], []
+    dropped = 0
     for s in scenarios:
         rmse = _values(per_seed, policy, s, "rmse_m")
         if ref_ok:
@@ -174,6 +191,7 @@ def _tracking(per_seed, policy, scenarios, privileged, reference, baseline, seed
             score = normalised_scores(
                 rmse, _values(per_seed, baseline, s, "rmse_m"), np.min(best, axis=0)
             )
+            dropped += int(np.sum(~np.isfinite(score)))
             if np.isfinite(score).any():
                 scores.append(score[np.isfinite(score)])
     ratio, ratio_ci = _interval(gmean, ratios, seed)
@@ -190,6 +208,9 @@ def _tracking(per_seed, policy, scenarios, privileged, reference, baseline, seed
         "prob_improvement": poi,
         "prob_improvement_ci95": poi_ci,
         "score_episodes": int(sum(len(s) for s in scores)),
+        # (scenario, seed) pairs with a usable span, and those below MIN_SCORE_SPAN
+        "score_pairs_used": int(sum(len(s) for s in scores)),
+        "score_pairs_dropped": dropped,
         "per_scenario_rmse_ratio_gmean": (
             {s: gmean([r]) for s, r in zip(scenarios, ratios, strict=True)} if ref_ok else None
         ),
@@ -220,6 +241,7 @@ def track_scores(
     reference: str = REFERENCE,
     baseline: str = BASELINE,
     seed: int = 0,
+    seeds: Mapping[str, Mapping[str, Sequence[int]]] | None = None,
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """Every policy's headline per track, with intervals and ranks.
 
@@ -231,6 +253,9 @@ def track_scores(
         reference: the ratios' denominator (absent: ratios and P(improvement) are None).
         baseline: score 0 of the normalised score (absent: the score is None).
         seed: of the bootstrap.
+        seeds: ``{policy: {scenario: [seed, ...]}}``, the seeds the values are of; when
+            given, every policy's list must equal the others' on each scenario (pairs are
+            matched by position, so equal counts are not enough).
 
     Returns:
         ``{policy: {track: {headline, headline_ci95, ..., "scenarios", "rank"}}}``.
@@ -248,6 +273,17 @@ def track_scores(
     }
     if len({s for s, _ in seed_counts}) != len(seed_counts):
         raise ValueError("every policy must be scored on the same seeds of each scenario")
+    if seeds is not None:
+        first: dict[str, tuple[str, list[int]]] = {}
+        for policy in per_seed:
+            for s, lst in (seeds.get(policy) or {}).items():
+                lst = [int(x) for x in lst]
+                other, known = first.setdefault(s, (policy, lst))
+                if lst != known:
+                    raise ValueError(
+                        f"scenario {s!r}: policy {policy!r} was scored on seeds {lst}, "
+                        f"policy {other!r} on {known}: every policy needs the same seeds"
+                    )
     out: dict[str, dict[str, dict[str, Any]]] = {}
     for policy in per_seed:
         entry = {

@@ -1,0 +1,310 @@
+"""The leaderboard commands of ``evaluate.py`` (``DESIGN.md`` §9, §10): every policy on
+the scenarios (serially or as a Ray grid), and ``--merge`` of one scored policy into a
+leaderboard already written.
+
+Like :mod:`cable_env.bench.cli`, this module needs neither the baselines nor the
+learned agents: the caller's policy factory builds every policy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from typing import Any
+
+from cable_env.bench import cli
+from cable_env.bench.evaluation import evaluate, scenario_hash
+from cable_env.bench.reporting import leaderboard_doc, run_meta, write_leaderboard
+from cable_env.bench.scoring import BASELINE, REFERENCE, TRACKS
+
+__all__ = ["leaderboard", "merge"]
+
+
+def _ray_part(make_policy, name, spec, seeds, model, preset, audit, cwd):
+    """One (policy, scenario) cell of the leaderboard on a Ray worker: the serial calls."""
+    import os
+
+    os.chdir(cwd)  # relative model paths and user modules resolve as on the driver
+    policy = make_policy(
+        name, spec.nominal, spec.plant.dt, model=model, preset=preset, true_params=spec.plant
+    )
+    return evaluate(policy, [spec], seeds, audits={spec.name: audit})
+
+
+def _ray_grid(address, entries, scenarios, seeds, make_policy, args, audits, bar):
+    """``--ray``: every (policy, scenario) as a Ray task; ``{policy: {scenario: part}}``."""
+    import os
+
+    import ray
+    from ray.exceptions import RayError, RayTaskError
+
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=None if address == "local" else address, include_dashboard=False)
+    try:
+        task = ray.remote(_ray_part)
+        cells = {}
+        for name in entries:
+            model = args.model if name == "residual" else None
+            for spec in scenarios:
+                ref = task.remote(
+                    make_policy, name, spec, seeds, model, args.preset, audits[spec.name],
+                    os.getcwd(),
+                )  # fmt: skip
+                cells[ref] = (name, spec.name)
+        parts: dict[str, dict[str, Any]] = {name: {} for name in entries}
+        pending = list(cells)
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            try:
+                part = ray.get(done[0])
+            except RayTaskError as exc:  # the worker's own error, without Ray's traceback
+                name, scenario = cells[done[0]]
+                raise ValueError(f"scenario {scenario!r} ({name}): {exc.cause}") from None
+            except RayError as exc:
+                raise ValueError(f"--ray: {type(exc).__name__}: {exc}") from None
+            name, scenario = cells[done[0]]
+            parts[name][scenario] = part
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if started:
+            ray.shutdown()
+    return parts
+
+
+def _print_ranking(doc: dict[str, Any]) -> None:
+    """The headline of each track that has scenarios, one line per policy."""
+    formats = {
+        "tracking": (
+            ("rmse_ratio_gmean", "RMSE ratio", 1.0, ".3g"),
+            ("tv_ratio_gmean", "TV ratio", 1.0, ".3g"),
+        ),
+        "reaching": (
+            ("reach_time_s", "reach [s]", 1.0, ".3g"),
+            ("rmse_after_reach_m", "RMSE after [mm]", 1000.0, ".3g"),
+        ),
+        "survival": (
+            ("failure_rate", "failures", 1.0, ".2f"),
+            ("max_excursion_m", "max exc. [mm]", 1000.0, ".0f"),
+        ),
+    }
+    for track in TRACKS:
+        if not any(e["track"] == track for e in doc["scenarios"].values()):
+            continue
+        print(f"{track}:")
+        for name in doc["ranking"][track]:
+            entry = doc["policies"][name]["tracks"][track]
+            rank = "-" if entry["rank"] is None else str(entry["rank"])
+            cells = "  ".join(
+                f"{label} {'-' if entry[key] is None else format(scale * entry[key], fmt):>8}"
+                for key, label, scale, fmt in formats[track]
+            )
+            print(f"  {rank:>2}  {name:<14}  {cells}")
+
+
+def leaderboard(
+    args: argparse.Namespace,
+    make_policy: cli.PolicyFactory,
+    names: list[str],
+    scenarios: list[Any],
+    seeds: list[int],
+) -> int:
+    """``--leaderboard``: every chosen policy on ``scenarios`` × ``seeds``, files in --out."""
+    entries = [n for n in names if n != "residual" or args.model]
+    if args.policies:
+        unknown = [n for n in args.policies if n not in names and not cli._is_user_policy(n)]
+        if unknown:
+            raise ValueError(f"unknown policy {unknown[0]!r}; available: {', '.join(names)}")
+        entries = list(dict.fromkeys(args.policies))
+    for name in entries:
+        if cli._is_user_policy(name):
+            cli._probe_policy(make_policy, name, scenarios[0], seeds[0])
+    # The aggregates are ratios to msmc and scores between smc and the best privileged
+    # policy: a leaderboard of other policies still runs the two references.
+    added = [n for n in (REFERENCE, BASELINE) if n not in entries and n in names]
+    entries += added
+    if added:
+        print(f"added the reference policies {', '.join(added)} (the aggregates need them)")
+    t0 = time.perf_counter()
+    audits = cli._audits(scenarios, seeds)
+    results = {}
+    with cli._progress(len(entries) * len(scenarios), "leaderboard") as bar:
+        ray_parts = None
+        if args.ray:
+            ray_parts = _ray_grid(
+                args.ray, entries, scenarios, seeds, make_policy, args, audits, bar
+            )
+        for name in entries:
+            model = args.model if name == "residual" else None
+            results[name] = cli._evaluate_policy(
+                name, scenarios, seeds, make_policy, model, args.preset,
+                None if args.ray else bar, audits, None if ray_parts is None else ray_parts[name],
+            )  # fmt: skip
+    meta = run_meta(seeds, {s.name: scenario_hash(s) for s in scenarios})
+    meta["episodes_per_policy"] = len(scenarios) * len(seeds)
+    meta["scenarios"] = [s.name for s in scenarios]
+    meta["preset"] = args.preset
+    meta["wall_time_s"] = round(time.perf_counter() - t0, 1)
+    doc = leaderboard_doc(results, meta)
+    paths = write_leaderboard(args.out, results, meta, doc=doc)
+    _print_ranking(doc)
+    print(
+        f"{len(entries)} policies × {len(scenarios)} scenarios × {len(seeds)} seeds in "
+        f"{meta['wall_time_s']} s; wrote {', '.join(str(p) for p in paths)}"
+    )
+    return 0
+
+
+def _read_json(path: Any, what: str) -> dict[str, Any]:
+    try:
+        with open(path, encoding="utf-8") as f:
+            doc = json.load(f)
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read {what} ({exc.strerror})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: {what} is not JSON ({exc})") from None
+    if not isinstance(doc, dict):
+        raise ValueError(f"{path}: {what} is not a JSON object")
+    return doc
+
+
+def _merge_mismatch(board: dict[str, Any], entry: dict[str, Any]) -> str | None:
+    """The first way ``entry`` was not scored like ``board``: scenarios, hashes, seeds."""
+    want = board["meta"].get("scenario_hashes") or {
+        n: e.get("scenario_hash") for n, e in board["scenarios"].items()
+    }
+    got = entry["meta"].get("scenario_hashes") or {
+        n: e.get("scenario_hash") for n, e in entry["scenarios"].items()
+    }
+    for name, digest in want.items():
+        if name not in got:
+            return f"it has no result on the leaderboard's scenario {name!r}"
+        if got[name] != digest:
+            return (
+                f"scenario {name!r} differs: hash {str(got[name])[:12]}… against the "
+                f"leaderboard's {str(digest)[:12]}…"
+            )
+    extra = [n for n in got if n not in want]
+    if extra:
+        return f"scenario {extra[0]!r} is not on the leaderboard"
+    seeds, board_seeds = entry["meta"].get("seeds"), board["meta"].get("seeds")
+    if seeds != board_seeds:
+        return f"seeds {seeds} differ from the leaderboard's {board_seeds}"
+    for name, scenario in board["scenarios"].items():
+        if entry["scenarios"][name].get("seeds") != scenario.get("seeds"):
+            return f"scenario {name!r} was scored on other seeds than the leaderboard's"
+    return None
+
+
+def _builtin_privileged(make_policy: cli.PolicyFactory, name: str) -> bool:
+    """Whether the registered policy ``name`` is privileged, from the registry itself.
+
+    A policy that cannot be built without a trained model (``residual``) is a learned
+    residual on an observation-only law: not privileged.
+    """
+    from cable_env.params import PlantParams
+
+    plant = PlantParams()
+    try:
+        policy = make_policy(name, plant, plant.dt, model=None, preset="tuned", true_params=plant)
+    except (ValueError, OSError, TypeError):
+        return False
+    return bool(getattr(policy, "privileged", False))
+
+
+def merge(args: argparse.Namespace, make_policy: cli.PolicyFactory, names: list[str]) -> int:
+    """``--leaderboard --merge RESULTS``: add one scored policy, recompute the aggregates.
+
+    The entry is scored with the leaderboard's preset (``meta.preset``; a results file of
+    another preset is refused, ``--preset`` is not taken). A registered policy's
+    ``privileged`` flag comes from the registry, never from the file; a user's policy
+    keeps the file's flag (shown with † when set).
+    """
+    import hashlib
+    from pathlib import Path
+
+    from cable_env.bench.reporting import results_from_leaderboard
+
+    if not args.leaderboard:
+        raise ValueError("--merge goes with --leaderboard (it adds an entry to one)")
+    given = [
+        f"--{k.replace('_', '-')}"
+        for k in ("policies", "scenario", "scenario_file", "split", "seeds", "model", "ray")
+        if getattr(args, k, None) not in (None, False)
+    ]
+    if given:
+        raise ValueError(
+            f"--merge takes no {'/'.join(given)}: the entry brings its own scenarios and seeds"
+        )
+    board_path = Path(args.out) / "leaderboard.json"
+    if not board_path.is_file():
+        raise ValueError(f"--merge: no leaderboard to add to ({board_path} not found)")
+    board = _read_json(board_path, "the leaderboard")
+    entry = _read_json(args.merge, "the results file")
+    missing = [k for k in ("policy", "scenarios", "per_scenario", "per_seed", "overall", "meta")
+               if k not in entry]  # fmt: skip
+    if missing:
+        raise ValueError(
+            f"{args.merge}: not a results file of evaluate.py --json (no {missing[0]!r})"
+        )
+    if not all(k in board for k in ("meta", "scenarios", "policies")):
+        raise ValueError(f"{board_path}: not a leaderboard.json (meta, scenarios, policies)")
+    needed = ("privileged", "per_scenario", "per_seed", "overall", "episodes")
+    for policy, held in board["policies"].items():
+        lacking = [k for k in needed if k not in held]
+        if lacking:
+            raise ValueError(
+                f"{board_path}: policy {policy!r} has no {lacking[0]!r} (a leaderboard "
+                "written before per-seed values were kept); run it again to merge into it"
+            )
+    name = str(entry["policy"])
+    if name in board["policies"]:
+        raise ValueError(f"--merge: policy {name!r} is already on the leaderboard in {args.out}")
+    mismatch = _merge_mismatch(board, entry)
+    if mismatch is not None:
+        raise ValueError(f"--merge: {args.merge} does not match the leaderboard: {mismatch}")
+    board_preset, entry_preset = board["meta"].get("preset"), entry["meta"].get("preset")
+    if board_preset is not None and entry_preset is not None and entry_preset != board_preset:
+        raise ValueError(
+            f"--merge: {args.merge} was scored with --preset {entry_preset}, the leaderboard "
+            f"in {args.out} with --preset {board_preset}"
+        )
+    results = results_from_leaderboard(board)
+    results[name] = {
+        key: entry[key]
+        for key in ("policy", "scenarios", "per_scenario", "per_seed", "overall", "episodes")
+        if key in entry
+    }
+    results[name]["privileged"] = (
+        _builtin_privileged(make_policy, name)
+        if name in names
+        else bool(entry.get("privileged", False))
+    )
+    results[name].setdefault(
+        "episodes", sum(int(e.get("episodes", 0)) for e in entry["scenarios"].values())
+    )
+    if entry.get("provenance") is not None:
+        results[name]["provenance"] = entry["provenance"]
+    meta = {
+        k: v
+        for k, v in board["meta"].items()
+        if k not in ("reference", "baseline", "bootstrap")  # leaderboard_doc adds them again
+    }
+    with open(args.merge, "rb") as f:
+        digest = hashlib.sha256(f.read()).hexdigest()
+    meta["merged"] = [
+        *meta.get("merged", []),
+        {
+            "policy": name,
+            "results_file": str(args.merge),
+            "sha256": digest,
+            "git_sha": entry["meta"].get("git_sha"),
+        },
+    ]
+    doc = leaderboard_doc(results, meta)
+    paths = write_leaderboard(args.out, results, meta, doc=doc)
+    _print_ranking(doc)
+    print(f"merged {name} into {len(results) - 1} policies; wrote {', '.join(map(str, paths))}")
+    return 0
