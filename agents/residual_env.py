@@ -160,13 +160,12 @@ LEGACY_CONFIG = ResidualConfig()
 # trains (see its comments for why each setting).
 DEFAULT_CONFIG = ResidualConfig(
     scale=5.0,
-    filter_tau=0.1,
+    filter_tau=0.03,
     previous_residual=True,
     history=2,
     history_stride=5,
     fine_error=True,
     log_error=0.0002,
-    command_lag=True,
 )
 # The relative error term carries the tracking objective, so the plant's linear one is
 # made negligible (1 m) and its tension-variation weight raised to matter next to it.

@@ -52,7 +52,7 @@ def test_registered_env_passes_gymnasium_and_sb3_checkers(config):
         warnings.simplefilter("error")  # a checker's warning is a failure here
         check_env(env.unwrapped, skip_render_check=True)
         sb3_check_env(env.unwrapped, warn=True)
-    size = {None: 28 + 6 + 4 + 3 + 12, LEGACY_CONFIG: 28, SHAPED: 28 + 3 + 12}[config]
+    size = {None: 28 + 6 + 3 + 12, LEGACY_CONFIG: 28, SHAPED: 28 + 3 + 12}[config]
     assert env.observation_space.shape == (size,)
     assert env.unwrapped.config == (config or DEFAULT_CONFIG)
     venv = gym.make_vec(
@@ -60,7 +60,7 @@ def test_registered_env_passes_gymnasium_and_sb3_checkers(config):
     )
     assert isinstance(venv, CableRobotResidualVectorEnv)
     obs, _ = venv.reset(seed=0)
-    assert obs.shape == (3, 53) and venv.observation_space.contains(obs)
+    assert obs.shape == (3, 49) and venv.observation_space.contains(obs)
 
 
 def _msmc_reference(mode: AutoresetMode, steps: int):

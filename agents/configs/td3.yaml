@@ -22,4 +22,4 @@ hyperparameters:         # passed to stable_baselines3.TD3
 eval_freq: 200000
 eval_seeds: [10000, 10001]
 checkpoint_freq: 200000
-torch_threads: 2
+torch_threads: 1
