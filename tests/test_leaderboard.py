@@ -214,13 +214,34 @@ def test_leave_one_out_on_a_dominated_board():
     assert change["jittery"]["calm"] < -0.25
 
 
+def _committed_leaderboard() -> dict:
+    doc = json.loads((ROOT / "leaderboard" / "leaderboard.json").read_text())
+    assert {"meta", "scenarios", "policies"} <= set(doc), "leaderboard.json lacks the §9 layout"
+    return doc
+
+
+def test_the_best_privileged_reference_bounds_every_policy_on_the_tracking_track():
+    """The committed leaderboard: on every tracking scenario the best privileged reference
+    has a lower mean RMSE than every other policy, and the top of its 95 % interval is
+    below their means (so the 100 of the normalised score is a real upper bound)."""
+    doc = _committed_leaderboard()
+    tracking = [n for n, s in doc["scenarios"].items() if s["track"] == "tracking"]
+    assert len(tracking) >= 8  # enough tracking scenarios in the test split
+    policies = doc["policies"]
+    privileged = [p for p, v in policies.items() if v["privileged"]]
+    others = [p for p, v in policies.items() if not v["privileged"]]
+    assert privileged and others
+    for name in tracking:
+        rmse = {p: policies[p]["per_scenario"][name]["rmse_m"] for p in policies}
+        best = min(privileged, key=lambda p: rmse[p]["mean"])
+        rival = min(others, key=lambda p: rmse[p]["mean"])
+        assert rmse[best]["ci95"][1] < rmse[rival]["mean"], (name, best, rival)
+
+
 def test_no_tracking_scenario_moves_a_headline_by_more_than_a_quarter():
     """The committed leaderboard: leaving out any one tracking scenario changes no policy's
     RMSE ratio by more than 25 % (no scenario dominates the headline)."""
-    path = ROOT / "leaderboard" / "leaderboard.json"
-    doc = json.loads(path.read_text())
-    if "policies" not in doc or "scenarios" not in doc:
-        pytest.skip("leaderboard/leaderboard.json predates the v2 layout (no tracks yet)")
+    doc = _committed_leaderboard()
     change = leave_one_out_from_leaderboard(doc)
     worst = {p: max(c.items(), key=lambda kv: abs(kv[1])) for p, c in change.items() if c}
     assert all(abs(v) <= 0.25 for _, v in worst.values()), {
