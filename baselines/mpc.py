@@ -73,9 +73,9 @@ import scipy.sparse as sp
 
 from baselines.observer import DisturbanceObserver
 from baselines.oracle import PlantArrays, non_cable_force, read_info
+from baselines.policy import decode_batch
 from cable_env import geometry
 from cable_env.allocation import distribute_tensions
-from cable_env.observation import decode_observation
 from cable_env.params import PlantParams
 
 __all__ = ["MPC", "lag_coefficients"]
@@ -351,13 +351,7 @@ class MPC:
         episode_start: np.ndarray | None = None,
         info: dict[str, Any] | None = None,
     ) -> np.ndarray:
-        obs = np.asarray(obs)
-        single = obs.ndim == 1
-        batch = obs[None] if single else obs
-        try:
-            o = decode_observation(batch)
-        except ValueError as exc:
-            raise ValueError(f"{self.name}: {exc}") from None
+        batch, single, o = decode_batch(self.name, obs)
         n = len(batch)
         if n != self.num_envs:
             self.reset(n)

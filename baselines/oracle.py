@@ -31,9 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from baselines.policy import ForceController, as_gain, require_info
+from baselines.policy import ForceController, as_gain, decode_batch, require_info
 from cable_env.allocation import distribute_tensions
-from cable_env.observation import decode_observation
 from cable_env.params import PlantParams
 
 __all__ = [
@@ -184,13 +183,7 @@ class Oracle(ForceController):
         episode_start: np.ndarray | None = None,
         info: dict[str, Any] | None = None,
     ) -> np.ndarray:
-        obs = np.asarray(obs)
-        single = obs.ndim == 1
-        batch = obs[None] if single else obs
-        try:
-            o = decode_observation(batch)  # checks shape and finiteness
-        except ValueError as exc:
-            raise ValueError(f"{self.name}: {exc}") from None
+        batch, single, o = decode_batch(self.name, obs)
         n = len(batch)
         if n != self.num_envs:
             self.reset(n)

@@ -70,6 +70,20 @@ def as_gain(value: float | np.ndarray, name: str) -> np.ndarray:
     return arr if arr.ndim == 0 else arr.reshape(-1, 1)
 
 
+def decode_batch(name: str, obs: np.ndarray) -> tuple[np.ndarray, bool, dict[str, np.ndarray]]:
+    """One observation (22,) or a batch (N, 22) as (batch, was_single, decoded fields).
+
+    The decoder checks shape and finiteness; its error is prefixed with the policy's name.
+    """
+    obs = np.asarray(obs)
+    single = obs.ndim == 1
+    batch = obs[None] if single else obs
+    try:
+        return batch, single, decode_observation(batch)
+    except ValueError as exc:
+        raise ValueError(f"{name}: {exc}") from None
+
+
 def require_info(name: str, info: dict[str, Any] | None, keys: Sequence[str]) -> None:
     """Refuse a privileged ``predict`` that was not handed the env's info (or lacks keys)."""
     if info is None or any(k not in info for k in keys):
@@ -152,10 +166,7 @@ class ForceController:
 
         Advances the controller's state (observer, integrators, modes) by one step.
         """
-        try:
-            o = decode_observation(obs)  # checks shape and finiteness
-        except ValueError as exc:
-            raise ValueError(f"{self.name}: {exc}") from None
+        obs, _, o = decode_batch(self.name, obs)
         n = len(obs)
         if n != self.num_envs:
             self.reset(n)
