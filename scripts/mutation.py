@@ -24,15 +24,30 @@ not results) are left out; ``--all-operators`` keeps them. Results, the survivor
 diffs and a score table go to ``--workdir``/``mutation-report.md``; the table is also
 printed. The mutation score is killed / (killed + survived); mutants that time out
 count as killed (cosmic-ray's convention).
+
+The physics modules (dynamics, wind, geometry, allocation) are compiled by numba, and a
+recompilation costs 40-130 s per mutant. Their mutants' tests therefore run the kernels
+as plain Python (``NUMBA_DISABLE_JIT=1``, 5-60 s per mutant): the same source, the same
+float arithmetic. This can only under-count kills (a mutant that numba would refuse to
+type is reported as killed under ``--jit``, and may survive as Python), so the score is a
+lower bound. ``--jit`` restores compiled runs.
+
+Sessions are kept in ``--workdir``. After adding tests, ``--rerun-survivors`` reruns
+only the survivors of the stored sessions against the current tests; the mutated module
+must be byte-identical to the one the session was made from (checked by digest). Since
+tests are only added, a mutant killed before stays killed, and the table then gives the
+score of the whole session.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import shlex
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -50,6 +65,9 @@ class Target:
 
     path: str  # relative to the repository root
     tests: tuple[str, ...]  # pytest arguments (files, ``-k`` expressions)
+    # Part of the compiled physics: a mutant's tests run the kernels as Python
+    # (NUMBA_DISABLE_JIT=1) unless --jit asks for a recompilation per mutant.
+    physics: bool = False
 
 
 TARGETS = {
@@ -61,9 +79,12 @@ TARGETS = {
             "-k",
             "physics or solve_ivp or cable or static",
         ),
+        physics=True,
     ),
     "wind": Target(
-        "cable_env/wind.py", ("tests/test_wind.py", "tests/test_seams.py", "-k", "wind or gust")
+        "cable_env/wind.py",
+        ("tests/test_wind.py", "tests/test_seams.py", "-k", "wind or gust"),
+        physics=True,
     ),
     # geometry is plain numpy, but part of the kernel stamp: tests that call no compiled
     # code keep its mutants from recompiling every kernel.
@@ -76,6 +97,7 @@ TARGETS = {
             "-k",
             "jacobian or geometry or (observer and not paper)",
         ),
+        physics=True,
     ),
     "allocation": Target(
         "cable_env/allocation.py",
@@ -86,6 +108,7 @@ TARGETS = {
             "-k",
             "static or alloc or cable or bounded or feasible",
         ),
+        physics=True,
     ),
     "observer": Target(
         "baselines/observer.py",
@@ -107,7 +130,15 @@ TARGETS = {
         "cable_env/bench/evaluation.py",
         ("tests/test_metrics.py", "tests/test_evaluator_seams.py", "tests/test_cli.py"),
     ),
-    "residual": Target("agents/residual.py", ("tests/test_agents.py",)),
+    "residual": Target(
+        "agents/residual.py",
+        ("tests/test_agents.py", "tests/test_residual_env.py", "-k", "not smoke or ppo"),
+    ),
+    # The residual task itself: u = u_MSMC + s·a, its filter, rate limit and reward.
+    "residual_env": Target(
+        "agents/residual_env.py",
+        ("tests/test_residual_env.py", "tests/test_seams.py", "tests/test_smoothness.py"),
+    ),
     "audit": Target("cable_env/bench/audit.py", ("tests/test_audit.py", "tests/test_capacity.py")),
     "scoring": Target("cable_env/bench/scoring.py", ("tests/test_scoring.py",)),
 }
@@ -138,11 +169,13 @@ def copy_tree(dest: Path) -> None:
             shutil.copy2(src, dest / rel)
 
 
-def test_env(workdir: Path, cache_dir: Path) -> dict[str, str]:
+def test_env(workdir: Path, cache_dir: Path, interpreted: bool = False) -> dict[str, str]:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(workdir)  # the copy wins over the editable install
     env["NUMBA_CACHE_DIR"] = str(cache_dir)
     env["PYTHONDONTWRITEBYTECODE"] = "1"
+    if interpreted:
+        env["NUMBA_DISABLE_JIT"] = "1"
     return env
 
 
@@ -150,7 +183,7 @@ def pytest_command(tests: tuple[str, ...]) -> list[str]:
     return [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests]
 
 
-def run_tests(workdir: Path, seed_cache: Path, tests: list[str]) -> int:
+def run_tests(workdir: Path, seed_cache: Path, tests: list[str], interpreted: bool = False) -> int:
     """Run ``tests`` in ``workdir`` with a fresh cache dir seeded from ``seed_cache``."""
     fresh = Path(tempfile.mkdtemp(prefix="numba-", dir=workdir.parent))
     try:
@@ -159,7 +192,7 @@ def run_tests(workdir: Path, seed_cache: Path, tests: list[str]) -> int:
         return subprocess.run(
             pytest_command(tuple(tests)),
             cwd=workdir,
-            env=test_env(workdir, fresh),
+            env=test_env(workdir, fresh, interpreted),
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
             check=False,
@@ -182,14 +215,18 @@ def cosmic(*args: str, cwd: Path, capture: bool = False) -> str:
     return done.stdout or ""
 
 
-def write_config(workdir: Path, name: str, target: Target, timeout: float, all_ops: bool) -> Path:
+def write_config(
+    workdir: Path, name: str, target: Target, timeout: float, all_ops: bool, interpreted: bool
+) -> Path:
     test_command = shlex.join(
         [
             sys.executable,
-            str(Path(__file__).resolve()),
+            # the copy in the tree: editing the checkout's script cannot reach a running job
+            str(workdir / "scripts" / "mutation.py"),
             "_run-tests",
             "--workdir",
             str(workdir),
+            *(["--interpreted"] if interpreted else []),
             "--",
             *target.tests,
         ]
@@ -219,8 +256,11 @@ def session_rows(workdir: Path, session: Path) -> list[tuple[dict, dict | None]]
     return [tuple(json.loads(line)) for line in out.splitlines() if line.strip()]
 
 
-def init_session(workdir: Path, name: str, config: Path) -> Path:
-    session = workdir / f"session-{name}.sqlite"
+def source_digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def init_session(workdir: Path, session: Path, config: Path) -> None:
     session.unlink(missing_ok=True)
     cosmic("init", str(config), str(session), cwd=workdir)
     # Mark excluded operators and lines tagged ``# pragma: no mutate`` as skipped.
@@ -228,7 +268,21 @@ def init_session(workdir: Path, name: str, config: Path) -> Path:
         [str(BIN / "cr-filter-operators"), str(session), str(config)], cwd=workdir, check=True
     )
     subprocess.run([str(BIN / "cr-filter-pragma"), str(session)], cwd=workdir, check=True)
-    return session
+
+
+def reopen_survivors(session: Path) -> int:
+    """Mark a finished session's surviving mutants pending again; return how many.
+
+    Tests are only ever added, so a mutant the earlier tests killed stays killed: a rerun
+    of the survivors against the current tests gives the score of the whole session.
+    """
+    from cosmic_ray.work_db import WorkDB, WorkResultStorage, use_db
+
+    with use_db(str(session), WorkDB.Mode.open) as db, db._session_maker.begin() as s:
+        query = s.query(WorkResultStorage).filter(WorkResultStorage.test_outcome == "survived")
+        count = query.count()
+        query.delete(synchronize_session=False)
+    return count
 
 
 def sample_session(session: Path, fraction: float, seed: int) -> None:
@@ -248,6 +302,17 @@ def sample_session(session: Path, fraction: float, seed: int) -> None:
             if rng.random() >= fraction:
                 result = WorkResult(output="not sampled", worker_outcome=WorkerOutcome.SKIPPED)
                 db.set_result(item.job_id, result)
+
+
+def wilson(killed: int, scored: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson's 95 % interval of the kill rate, for a score measured on a random sample
+    of a module's mutants (``--sample`` or ``--budget``); conservative for a full run."""
+    if scored == 0:
+        return float("nan"), float("nan")
+    p = killed / scored
+    centre = (p + z * z / (2 * scored)) / (1 + z * z / scored)
+    half = z * ((p * (1 - p) / scored + z * z / (4 * scored * scored)) ** 0.5)
+    return centre - half / (1 + z * z / scored), centre + half / (1 + z * z / scored)
 
 
 def pending(rows) -> int:
@@ -280,14 +345,48 @@ def summarise(rows) -> dict:
     }
 
 
+def exec_session(
+    tree: Path, config: Path, session: Path, module: str, budget: float | None
+) -> None:
+    """``cosmic-ray exec``, stopped after ``budget`` minutes if one is given.
+
+    A stopped run may leave the module mutated on disk: it is restored from the bytes
+    read before the run, so the next module's tests see the real source.
+    """
+    original = (tree / module).read_bytes()
+    proc = subprocess.Popen(
+        [str(BIN / "cosmic-ray"), "exec", str(config), str(session)],
+        cwd=tree,
+        start_new_session=True,  # its test processes form one group, stopped together
+    )
+    try:
+        code = proc.wait(timeout=None if budget is None else budget * 60.0)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        print(f"{module}: stopped after the {budget:g} min budget", flush=True)
+        code = 0
+    finally:
+        if (tree / module).read_bytes() != original:
+            (tree / module).write_bytes(original)
+    if code != 0:
+        raise SystemExit(f"error: cosmic-ray exec failed (exit {code})")
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "_run-tests":  # cosmic-ray's test command, one mutant
         parser = argparse.ArgumentParser(prog="mutation.py _run-tests")
         parser.add_argument("--workdir", type=Path, required=True)
+        parser.add_argument("--interpreted", action="store_true")
         parser.add_argument("tests", nargs="*")
         args = parser.parse_args(argv[1:])
-        return run_tests(args.workdir, args.workdir.parent / "seed-cache", args.tests)
+        seed = args.workdir.parent / "seed-cache"
+        return run_tests(args.workdir, seed, args.tests, args.interpreted)
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--modules", nargs="+", default=list(TARGETS), metavar="NAME")
@@ -308,6 +407,31 @@ def main(argv: list[str] | None = None) -> int:
         help="run a seeded random share of each module's mutants (0 < FRACTION <= 1)",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of --sample")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the sessions stored in --workdir: run the mutants not run yet "
+        "(the mutated module must be unchanged); a module without one starts afresh",
+    )
+    parser.add_argument(
+        "--rerun-survivors",
+        action="store_true",
+        help="as --resume, and run the survivors again against the current tests",
+    )
+    parser.add_argument(
+        "--budget",
+        type=float,
+        default=None,
+        metavar="MINUTES",
+        help="stop each module after this long; the mutants run so far are a uniform "
+        "random sample (cosmic-ray runs them in random order), the rest stay pending",
+    )
+    parser.add_argument(
+        "--jit",
+        action="store_true",
+        help="compile the kernels for every physics mutant (40-130 s each) instead of "
+        "running them as Python with NUMBA_DISABLE_JIT=1",
+    )
     args = parser.parse_args(argv)
     if not 0 < args.sample <= 1:
         print(f"error: --sample must be in (0, 1], got {args.sample}", file=sys.stderr)
@@ -337,11 +461,33 @@ def main(argv: list[str] | None = None) -> int:
         tests = tuple(t for t in target.tests if t not in missing)
         if missing:
             print(f"{name}: test files not found, left out: {', '.join(missing)}")
-        target = Target(target.path, tests)
-        config = write_config(tree, name, target, args.timeout, args.all_operators)
-        session = init_session(tree, name, config)
-        if args.sample < 1:
-            sample_session(session, args.sample, args.seed)
+        target = Target(target.path, tests, target.physics)
+        interpreted = target.physics and not args.jit
+        config = write_config(tree, name, target, args.timeout, args.all_operators, interpreted)
+        # --list counts in a scratch session and leaves the stored ones alone.
+        session = (tree if args.list else base) / f"session-{name}.sqlite"
+        stamp = (tree if args.list else base) / f"session-{name}.sha256"
+        digest = source_digest(tree / target.path)
+        stored = session.is_file() and stamp.is_file()
+        if args.rerun_survivors and not stored:
+            print(f"error: {name}: no earlier session in {base} to rerun", file=sys.stderr)
+            return 2
+        if (args.resume or args.rerun_survivors) and stored and not args.list:
+            if stamp.read_text().strip() != digest:
+                print(
+                    f"error: {name}: {target.path} changed since its session was made; "
+                    "run it afresh without --resume/--rerun-survivors",
+                    file=sys.stderr,
+                )
+                return 2
+            if args.rerun_survivors:
+                print(f"{name}: {reopen_survivors(session)} survivors to rerun", flush=True)
+        else:
+            stamp.unlink(missing_ok=True)
+            init_session(tree, session, config)
+            if args.sample < 1:
+                sample_session(session, args.sample, args.seed)
+            stamp.write_text(digest + "\n")
         rows = session_rows(tree, session)
         todo = pending(rows)
         if args.list:
@@ -354,13 +500,13 @@ def main(argv: list[str] | None = None) -> int:
         code = subprocess.run(
             pytest_command(target.tests),
             cwd=tree,
-            env=test_env(tree, seed),
+            env=test_env(tree, seed, interpreted),
             stdout=subprocess.DEVNULL,
             check=False,
         ).returncode
         cold = time.monotonic() - start
         start = time.monotonic()
-        run_tests(tree, seed, list(target.tests))
+        run_tests(tree, seed, list(target.tests), interpreted)
         warm = time.monotonic() - start
         if code != 0:
             print(
@@ -374,20 +520,26 @@ def main(argv: list[str] | None = None) -> int:
             flush=True,
         )
         start = time.monotonic()
-        cosmic("exec", str(config), str(session), cwd=tree)
+        exec_session(tree, config, session, target.path, args.budget)
         elapsed = time.monotonic() - start
-        s = summarise(session_rows(tree, session))
+        rows = session_rows(tree, session)
+        s = summarise(rows)
+        s["pending"] = pending(rows)
         table.append((name, target.path, s, elapsed, s["score"]))
-        report += [f"## {name} ({target.path})", ""]
-        report.append(
+        section = [f"## {name} ({target.path})", ""]
+        section.append(
             f"killed {s['killed']}, survived {s['survived']}, skipped {s['skipped']}, "
-            f"incompetent {s['incompetent']}, score {s['score']:.1%}, {elapsed / 60:.1f} min"
+            f"incompetent {s['incompetent']}, not run yet {s['pending']}, "
+            f"score {s['score']:.1%}, {elapsed / 60:.1f} min"
         )
-        report.append("")
+        section.append("")
         for item, result in s["survivors"]:
             m = item["mutations"][0]
-            report.append(f"### {m['operator_name']} at line {m['start_pos'][0]}")
-            report += ["", "```diff", (result.get("diff") or "").strip(), "```", ""]
+            section.append(f"### {m['operator_name']} at line {m['start_pos'][0]}")
+            section += ["", "```diff", (result.get("diff") or "").strip(), "```", ""]
+        # Each module's section as soon as it is done: a long run stopped later keeps it.
+        (base / f"report-{name}.md").write_text("\n".join(section), encoding="utf-8")
+        report += section
 
     if args.list:
         print(f"{'module':<12} {'path':<32} {'mutants':>8}")
@@ -395,11 +547,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{name:<12} {path:<32} {todo:>8}")
         return 0
     lines = [
-        f"{'module':<12} {'killed':>7} {'survived':>9} {'score':>7} {'minutes':>8}",
+        f"{'module':<12} {'killed':>7} {'survived':>9} {'not run':>8} {'score':>7} "
+        f"{'95 % interval':>15} {'minutes':>8}",
     ]
     for name, _, s, elapsed, score in table:
+        lo, hi = wilson(s["killed"], s["killed"] + s["survived"])
         lines.append(
-            f"{name:<12} {s['killed']:>7} {s['survived']:>9} {score:>7.1%} {elapsed / 60:>8.1f}"
+            f"{name:<12} {s['killed']:>7} {s['survived']:>9} {s['pending']:>8} {score:>7.1%} "
+            f"{f'{lo:.0%}-{hi:.0%}':>15} {elapsed / 60:>8.1f}"
         )
     print("\n".join(lines))
     (base / "mutation-report.md").write_text(

@@ -249,3 +249,68 @@ def test_evaluate_py_audit_exits_2_on_a_policy_flag(tmp_path):
     )
     assert res.returncode == 2 and res.stderr.count("\n") == 1
     assert res.stderr.startswith("error: --audit")
+
+
+def _seed_audit(seed: int, margins: list[float]) -> SeedAudit:
+    m = np.asarray(margins, dtype=float)
+    return SeedAudit(seed, float(m.min()), float(np.mean(m < 0)), m)
+
+
+def _scenario_audit(name: str, per_seed: list[SeedAudit], offset: float = 0.0):
+    from cable_env.bench.audit import ScenarioAudit
+
+    return ScenarioAudit(
+        scenario=name,
+        seeds=tuple(s.seed for s in per_seed),
+        per_seed=tuple(per_seed),
+        track=assign_track(per_seed, offset),
+        min_margin_n=min(s.min_margin_n for s in per_seed),
+        infeasible_fraction=float(np.mean([s.infeasible_fraction for s in per_seed])),
+        initial_offset_m=offset,
+    )
+
+
+def test_audit_table_written_out_by_hand():
+    calm = _scenario_audit("calm", [_seed_audit(0, [3.0, 2.5]), _seed_audit(1, [4.0, 1.25])])
+    # seed 1 of the gale: 1 of 8 steps below zero -> 12.5 %
+    gale = _scenario_audit(
+        "gale",
+        [_seed_audit(0, [5.0] * 8), _seed_audit(1, [5.0] * 7 + [-0.5])],
+        offset=0.5,
+    )
+    assert format_audit_table([calm, gale]).splitlines() == [
+        "| scenario | track | min margin [N] | infeasible | start offset [m] | seed 0 | seed 1 |",
+        "|---|---|---:|---:|---:|---:|---:|",
+        "| `calm` | tracking | 1.25 | 0.000 | 0.00 | 2.50 | 1.25 |",
+        "| `gale` | survival | -0.50 | 0.062 | 0.50 | 5.00 | -0.50 (12.5 %) |",
+    ]
+    # Scenarios audited on different seeds share one "per seed" column.
+    other = _scenario_audit("other", [_seed_audit(3, [2.0])])
+    assert format_audit_table([calm, other]).splitlines() == [
+        "| scenario | track | min margin [N] | infeasible | start offset [m] | per seed |",
+        "|---|---|---:|---:|---:|---:|",
+        "| `calm` | tracking | 1.25 | 0.000 | 0.00 | 0: 2.50, 1: 1.25 |",
+        "| `other` | tracking | 2.00 | 0.000 | 0.00 | 3: 2.00 |",
+    ]
+    # a superset of the first row's seeds is not "the same seeds" either
+    wider = _scenario_audit("wider", [_seed_audit(s, [1.0]) for s in (0, 1, 2)])
+    assert "per seed" in format_audit_table([calm, wider]).splitlines()[0]
+    assert "per seed" in format_audit_table([wider, calm]).splitlines()[0]
+    with pytest.raises(ValueError, match="no audits"):
+        format_audit_table([])
+
+
+def test_audit_aggregates_are_the_per_step_margins(tmp_path):
+    # 60 m/s: infeasible for part of the episode on every seed; fractions by counting.
+    gale = audit_scenario(_write(tmp_path, "gale", PAPER_WIND.format(base=60.0)), [0, 3])
+    for s in gale.per_seed:
+        assert s.min_margin_n == np.min(s.margin_n)
+        assert s.infeasible_fraction == np.count_nonzero(s.margin_n < 0) / len(s.margin_n)
+    assert gale.min_margin_n == min(np.min(s.margin_n) for s in gale.per_seed)
+    fractions = [np.count_nonzero(s.margin_n < 0) / len(s.margin_n) for s in gale.per_seed]
+    assert gale.infeasible_fraction == pytest.approx(np.mean(fractions))
+    assert gale.seeds == (0, 3) and [s.seed for s in gale.per_seed] == [0, 3]
+    doc = gale.to_json()
+    assert doc["per_seed"]["3"]["min_margin_n"] == gale.per_seed[1].min_margin_n
+    assert doc["per_seed"]["0"]["infeasible_fraction"] == gale.per_seed[0].infeasible_fraction
+    assert doc["infeasible_fraction"] == gale.infeasible_fraction

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import cable_env  # noqa: F401  (registers CableRobot-v0)
+import cable_env  # also registers CableRobot-v0
 from cable_env.bench.evaluation import evaluate, rollout
 from cable_env.params import PlantParams
 
@@ -199,3 +199,60 @@ def test_cli_json_overall_pools_every_episode_of_every_scenario(tmp_path, write_
     assert overall["mean"] == pytest.approx(np.mean(values), rel=1e-12)
     assert overall["std"] == pytest.approx(np.std(values, ddof=1), rel=1e-9)
     assert overall["ci95"][0] <= overall["mean"] <= overall["ci95"][1]
+
+
+class OwnAllocator(SquareWave):
+    """The square wave, declaring that its own allocator clipped on every 5th step."""
+
+    def __init__(self, shape_of: int | None = None) -> None:
+        super().__init__()
+        self.shape_of = shape_of  # None: one flag per robot
+
+    @property
+    def last_feasible(self) -> np.ndarray:
+        n = self.n if self.shape_of is None else self.shape_of
+        return np.full(n, (self.k - 1) % 5 != 0)
+
+
+def test_a_policy_own_clipping_counts_as_clipped(write_toml):
+    path = str(write_toml(HOVER.format(name="still-centre", base=0.0)))
+    own = rollout(OwnAllocator(), path, seeds=[0, 1])
+    # the env clips cable 3's −1.3 at k = 4, 12, …, 92 (12 steps); the policy's own
+    # allocator clipped at k = 0, 5, …, 95 (20 steps); both at k = 20 and 60
+    env_steps, own_steps = set(range(4, STEPS, 8)), set(range(0, STEPS, 5))
+    assert len(env_steps | own_steps) == 30
+    for m in own.metrics:
+        assert m["clipped_fraction"] == pytest.approx(30 / STEPS, abs=1e-12)
+        assert m["saturation_fraction"] == pytest.approx(25 / (4 * STEPS), abs=1e-12)
+    # A flag of another shape (a policy reset for another batch size) is not read.
+    other = rollout(OwnAllocator(shape_of=3), path, seeds=[0, 1])
+    for m in other.metrics:
+        assert m["clipped_fraction"] == pytest.approx(12 / STEPS, abs=1e-12)
+
+
+class Preparing(SquareWave):
+    def __init__(self, privileged: bool) -> None:
+        super().__init__()
+        self.privileged = privileged
+        self.calls = []
+
+    def prepare(self, spec, seeds, plants=None):
+        self.calls.append((spec.name, list(seeds), plants))
+
+
+def test_only_a_privileged_policy_is_prepared_with_the_true_plants():
+    honest, oracle = Preparing(privileged=False), Preparing(privileged=True)
+    rollout(honest, "mass-mismatch", seeds=[0])
+    assert honest.calls == []
+    done = rollout(oracle, "mass-mismatch", seeds=[2, 5])
+    ((name, seeds, plants),) = oracle.calls
+    assert (name, seeds) == ("mass-mismatch", [2, 5])
+    # the episodes' true plants: the scenario's mismatched mass, not the nominal one
+    truth = cable_env.get_scenario("mass-mismatch").plant
+    assert [p.mass for p in plants] == [truth.mass, truth.mass] != [P.mass, P.mass]
+    assert done.seeds == [2, 5]
+
+
+def test_rollout_refuses_an_empty_seed_list():
+    with pytest.raises(ValueError, match="at least one seed"):
+        rollout(SquareWave(), "paper", seeds=[])

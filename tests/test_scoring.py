@@ -241,3 +241,52 @@ def test_the_seed_lists_must_agree_not_only_their_number():
         track_scores(per_seed, {"a": "tracking"}, {}, seeds=seeds)
     same = {"msmc": {"a": [0, 1]}, "pd": {"a": [0, 1]}}
     assert track_scores(per_seed, {"a": "tracking"}, {}, seeds=same)["pd"]["tracking"]["rank"]
+
+
+def test_rank_reads_the_headline_not_the_secondary():
+    # a secondary key alone (headline None) is not ranked; a missing secondary is last
+    ranks = rank({"a": (None, 1.0), "b": (2.0, None), "c": (2.0, 5.0), "d": (1.0, 1.0)})
+    assert ranks == {"d": 1, "c": 2, "b": 3, "a": None}
+
+
+def test_leave_one_out_of_two_scenarios_leaves_the_other():
+    change = leave_one_out({"a": np.array([4.0]), "b": np.array([1.0])})
+    # everything: gmean(4, 1) = 2; without a: 1, without b: 4
+    assert change == pytest.approx({"a": 1.0 / 2.0 - 1.0, "b": 4.0 / 2.0 - 1.0})
+
+
+def test_leave_one_out_from_a_leaderboard_takes_ratios_to_msmc():
+    def entry(a, b):
+        return {"per_seed": {"a": {"rmse_m": a}, "b": {"rmse_m": b}, "c": {"rmse_m": [9.0]}}}
+
+    doc = {
+        "scenarios": {
+            "a": {"track": "tracking"},
+            "b": {"track": "tracking"},
+            "c": {"track": "survival"},
+        },
+        "policies": {"msmc": entry([2.0], [4.0]), "pd": entry([8.0], [4.0])},
+    }
+    out = scoring.leave_one_out_from_leaderboard(doc)
+    # pd's ratios: a 4, b 1 (c is not tracking); gmean 2
+    assert out["pd"] == pytest.approx({"a": -0.5, "b": 1.0})
+    assert out["msmc"] == pytest.approx({"a": 0.0, "b": 0.0})
+    del doc["policies"]["msmc"]
+    with pytest.raises(ValueError, match="no 'msmc'"):
+        scoring.leave_one_out_from_leaderboard(doc)
+
+
+def test_the_dropped_pairs_are_counted_not_the_kept_ones():
+    # three seeds, one span below the floor (seed 2: 10 − 9.9)
+    per_seed = per_seed_of(
+        {"smc": {"a": [10.0] * 3}, "oracle": {"a": [2.0, 4.0, 9.9]}, "pd": {"a": [6.0] * 3}}
+    )
+    res = track_scores(per_seed, {"a": "tracking"}, {"oracle": True})["pd"]["tracking"]
+    assert (res["score_pairs_used"], res["score_pairs_dropped"]) == (2, 1)
+
+
+def test_an_empty_scenario_cannot_be_bootstrapped():
+    with pytest.raises(ValueError, match="non-empty"):
+        stratified_bootstrap(gmean, [np.ones(3), np.ones(0)])
+    with pytest.raises(ValueError, match="non-empty"):
+        stratified_bootstrap(gmean, [])
