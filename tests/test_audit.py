@@ -314,3 +314,39 @@ def test_audit_aggregates_are_the_per_step_margins(tmp_path):
     assert doc["per_seed"]["3"]["min_margin_n"] == gale.per_seed[1].min_margin_n
     assert doc["per_seed"]["0"]["infeasible_fraction"] == gale.per_seed[0].infeasible_fraction
     assert doc["infeasible_fraction"] == gale.infeasible_fraction
+
+
+def test_track_boundaries_are_the_documented_ones():
+    # "negative at any step" is survival; a margin of exactly 0 N is feasible, and a
+    # small positive one is too. "More than 1 cm off" is reaching; exactly 1 cm is not.
+    zero = SeedAudit(seed=0, min_margin_n=0.0, infeasible_fraction=0.0, margin_n=np.zeros(5))
+    thin = SeedAudit(seed=1, min_margin_n=0.5, infeasible_fraction=0.0, margin_n=np.full(5, 0.5))
+    assert assign_track([zero, thin], 0.0) == "tracking"
+    assert assign_track([thin], REACH_OFFSET_M) == "tracking"
+    assert assign_track([thin], np.nextafter(REACH_OFFSET_M, 1.0)) == "reaching"
+
+
+def test_audit_counts_negative_steps_not_zero_ones(monkeypatch):
+    import cable_env.bench.audit as audit_module
+
+    def margins(q_d, force, plant):
+        m = np.full(len(q_d), 2.0)
+        m[::4] = 0.0  # on the boundary: feasible
+        m[1::10] = -0.25
+        return m
+
+    monkeypatch.setattr(audit_module, "capacity_margin", margins)
+    a = audit_scenario("paper", [0])
+    steps = len(a.per_seed[0].margin_n)
+    negative = len(range(1, steps, 10))
+    assert a.per_seed[0].infeasible_fraction == negative / steps
+    assert a.min_margin_n == -0.25 and a.track == "survival"
+
+
+def test_audits_are_frozen():
+    ok = SeedAudit(seed=0, min_margin_n=3.0, infeasible_fraction=0.0, margin_n=np.ones(2))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        ok.min_margin_n = -1.0
+    whole = _scenario_audit("calm", [ok])
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        whole.track = "survival"

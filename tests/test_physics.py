@@ -206,3 +206,72 @@ def test_winch_lag_is_exact_first_order():
         q, qd, tension = dynamics.integrate_control_step(q, qd, tension, cmd, wind, params)
         expected = cmd + (t0 - cmd) * np.exp(-k * params.dt / params.actuator_tau)
         np.testing.assert_allclose(tension[0], expected, rtol=1e-13)
+
+
+def test_accelerations_with_damping_and_extra_force_by_hand():
+    """m q̈ = Σ T_k u_k + ½ρC_dA ‖w − q̇‖(w − q̇) − c q̇ + F_ext − m g e_z, every component."""
+    plant = PlantParams(mass=4.5, damping=3.0, extra_force=(1.5, -2.5, 4.0))
+    rng = np.random.default_rng(7)
+    n = 16
+    q = rng.uniform([3.0, 2.0, 1.0], [17.0, 10.0, 8.0], size=(n, 3))
+    qd = rng.normal(0.0, 1.5, size=(n, 3))
+    tensions = rng.uniform(10.0, 80.0, size=(n, 4))
+    wind = rng.normal(0.0, 6.0, size=(n, 3))
+    drag = 0.5 * plant.air_density * plant.drag_coefficient * plant.area
+    expected = np.empty((n, 3))
+    for i in range(n):
+        force = np.array(plant.extra_force) - plant.damping * qd[i]
+        for k in range(4):
+            d = plant.pulleys[k] - q[i]
+            force += tensions[i, k] * d / np.linalg.norm(d)
+        v_rel = wind[i] - qd[i]
+        force += drag * np.linalg.norm(v_rel) * v_rel
+        expected[i] = force / plant.mass - np.array([0.0, 0.0, plant.gravity])
+    got = dynamics.accelerations(q, qd, tensions, wind, plant)
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
+
+
+def test_wind_samples_of_the_wrong_length_are_named():
+    plant = PlantParams()
+    count = 2 * plant.substeps + 1
+    q, qd = np.array([[10.0, 6.0, 5.0]]), np.zeros((1, 3))
+    t = np.full((1, 4), 30.0)
+    with pytest.raises(ValueError, match=rf"\(N, {count}, 3\), got \(1, {count + 1}, 3\)"):
+        dynamics.integrate_control_step(q, qd, t, t, np.zeros((1, count + 1, 3)), plant)
+
+
+@pytest.mark.parametrize("substeps", [1, 3, 4])
+def test_a_batch_wider_than_the_lanes_integrates_each_robot_alone_and_exactly(substeps):
+    """Robots in different lanes and lane blocks do not see each other's state, and an odd
+    or even number of RK4 substeps ends on the same state as solve_ivp."""
+    from cable_env import layout
+
+    params = PlantParams(substeps=substeps, actuator_tau=0.05)
+    n = layout.LANES + 5
+    rng = np.random.default_rng(substeps)
+    q = rng.uniform([6.0, 4.0, 3.0], [14.0, 8.0, 6.0], size=(n, 3))
+    qd = rng.normal(0.0, 0.3, size=(n, 3))
+    tension = rng.uniform(25.0, 35.0, size=(n, 4))
+    cmd = rng.uniform(20.0, 40.0, size=(n, 4))
+    wind = rng.normal(0.0, 4.0, size=(n, 3))
+    samples = np.repeat(wind[:, None, :], 2 * substeps + 1, axis=1)  # steady per robot
+    batch = dynamics.integrate_control_step(q, qd, tension, cmd, samples, params)
+    for i in (0, 1, layout.LANES - 1, layout.LANES, n - 1):
+        alone = dynamics.integrate_control_step(
+            q[i : i + 1], qd[i : i + 1], tension[i : i + 1], cmd[i : i + 1], samples[i], params
+        )
+        for got, want in zip(batch, alone, strict=True):
+            np.testing.assert_array_equal(got[i], want[0])
+        y0 = np.concatenate([q[i], qd[i], tension[i]])
+        sol = solve_ivp(
+            reference_rhs(params, cmd[i], lambda t, w=wind[i]: w),
+            (0.0, params.dt),
+            y0,
+            method="DOP853",
+            rtol=1e-11,
+            atol=1e-12,
+        )
+        # one control step of RK4 with h = dt/substeps: error well below 1e-7 m
+        np.testing.assert_allclose(batch[0][i], sol.y[:3, -1], atol=1e-7)
+        np.testing.assert_allclose(batch[1][i], sol.y[3:6, -1], atol=1e-6)
+        np.testing.assert_allclose(batch[2][i], sol.y[6:10, -1], atol=1e-6)
