@@ -128,7 +128,7 @@ TARGETS = {
     ),
     "evaluation": Target(
         "cable_env/bench/evaluation.py",
-        ("tests/test_metrics.py", "tests/test_evaluator_seams.py", "tests/test_cli.py"),
+        ("tests/test_metrics.py", "tests/test_evaluator_seams.py", "tests/test_leaderboard.py"),
     ),
     "residual": Target(
         "agents/residual.py",

@@ -290,3 +290,47 @@ def test_an_empty_scenario_cannot_be_bootstrapped():
         stratified_bootstrap(gmean, [np.ones(3), np.ones(0)])
     with pytest.raises(ValueError, match="non-empty"):
         stratified_bootstrap(gmean, [])
+
+
+def test_the_interval_is_the_central_95_percent_of_the_resamples():
+    # a statistic whose resampled values are known: 0, 1, …, R − 1 in some order
+    def statistic(strata):
+        first = np.asarray(strata[0])
+        if first.ndim == 1:
+            return 500.0
+        return np.random.default_rng(1).permutation(len(first)).astype(float)
+
+    point, (lo, hi) = stratified_bootstrap(statistic, [np.ones(4)], resamples=1001)
+    assert point == 500.0
+    assert (lo, hi) == pytest.approx((0.025 * 1000, 0.975 * 1000))
+
+
+def test_scores_are_fractions_and_a_zero_baseline_has_no_scale():
+    assert normalised_scores(np.array([7.0]), np.array([10.0]), np.array([2.0])) == (
+        pytest.approx([37.5])
+    )
+    # a baseline that is already perfect leaves nothing to normalise by
+    assert np.isnan(normalised_scores(np.array([1.0]), np.array([0.0]), np.array([0.0]))[0])
+
+
+def test_rank_ties_need_three_equal_digits():
+    # 0.512 and 0.514 differ in the third significant digit: no tie, the lower wins
+    assert rank({"a": (0.512, 9.0), "b": (0.514, 1.0)}) == {"a": 1, "b": 2}
+    assert rank({"a": (0.5121, 9.0), "b": (0.5124, 1.0)}) == {"b": 1, "a": 2}
+
+
+def test_leave_one_out_reads_tracks_from_a_json_file(tmp_path):
+    import json
+
+    entry = {"per_seed": {"a": {"rmse_m": [2.0]}, "b": {"rmse_m": [4.0]}}}
+    doc = {
+        "scenarios": {"a": {"track": "tracking"}, "b": {"track": "tracking"}},
+        "policies": {
+            "msmc": entry,
+            "pd": {"per_seed": {"a": {"rmse_m": [8.0]}, "b": {"rmse_m": [4.0]}}},
+        },
+    }
+    path = tmp_path / "leaderboard.json"
+    path.write_text(json.dumps(doc))
+    out = scoring.leave_one_out_from_leaderboard(json.loads(path.read_text()))
+    assert out["pd"] == pytest.approx({"a": -0.5, "b": 1.0})
