@@ -334,3 +334,38 @@ def test_leave_one_out_reads_tracks_from_a_json_file(tmp_path):
     path.write_text(json.dumps(doc))
     out = scoring.leave_one_out_from_leaderboard(json.loads(path.read_text()))
     assert out["pd"] == pytest.approx({"a": -0.5, "b": 1.0})
+
+
+def test_aggregates_of_resamples_are_one_value_per_resample():
+    # the layout the bootstrap hands a statistic: every scenario (R, n_s)
+    rng = np.random.default_rng(3)
+    a, b = rng.lognormal(size=(7, 4)), rng.lognormal(size=(7, 3))
+    rows = [np.concatenate([a[r], b[r]]) for r in range(7)]
+    np.testing.assert_allclose(gmean([a, b]), [stats.gmean(x) for x in rows], rtol=1e-12)
+    np.testing.assert_allclose(iqm([a, b]), [stats.trim_mean(x, 0.25) for x in rows], rtol=1e-12)
+    np.testing.assert_allclose(
+        mean_of_means([a, b]), [(a[r].mean() + b[r].mean()) / 2 for r in range(7)], rtol=1e-12
+    )
+    assert np.shape(gmean([a[0], b[0]])) == () and gmean([a[0], b[0]]) == pytest.approx(
+        stats.gmean(rows[0])
+    )
+
+
+def test_tv_ratios_are_ratios_and_the_default_bootstrap_seed_is_zero():
+    per_seed = per_seed_of({"msmc": {"a": [1.0, 2.0]}})
+    per_seed["pd"] = per_seed_of({"pd": {"a": [1.0, 2.0]}}, tv=15.0)["pd"]
+    res = track_scores(per_seed, {"a": "tracking"}, {})["pd"]["tracking"]
+    assert res["tv_ratio_gmean"] == pytest.approx(1.5)
+    x = [np.random.default_rng(0).lognormal(size=9)]
+    assert stratified_bootstrap(gmean, x) == stratified_bootstrap(gmean, x, seed=0)
+    assert stratified_bootstrap(gmean, x) != stratified_bootstrap(gmean, x, seed=1)
+
+
+def test_seed_mismatch_is_found_in_either_order_and_the_first_unknown_track_named():
+    per_seed = per_seed_of({"msmc": {"a": [1.0, 2.0]}, "pd": {"a": [1.0, 2.0]}})
+    seeds = {"msmc": {"a": [0, 2]}, "pd": {"a": [0, 1]}}
+    with pytest.raises(ValueError, match="was scored on seeds"):
+        track_scores(per_seed, {"a": "tracking"}, {}, seeds=seeds)
+    two = per_seed_of({"msmc": {"a": [1.0], "b": [1.0]}})
+    with pytest.raises(ValueError, match="unknown track 'glide'"):  # the first by name
+        track_scores(two, {"a": "hover", "b": "glide"}, {})
