@@ -117,10 +117,11 @@ TARGETS = {
     "controllers": Target(
         "baselines/controllers.py",
         (
+            "tests/test_control_laws.py",
             "tests/test_baselines.py",
             "tests/test_seams.py",
             "-k",
-            "baselines or msmc",
+            "control_laws or baselines or msmc",
         ),
     ),
     "metrics": Target(
