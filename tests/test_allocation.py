@@ -103,3 +103,9 @@ def test_payload_in_pulley_plane_is_infeasible_but_bounded():
 def test_non_finite_input_is_rejected():
     with pytest.raises(ValueError, match="finite"):
         distribute_tensions(np.array([np.nan, 6, 5]), np.array([0, 0, 49.0]), P)
+
+
+def test_shapes_other_than_three_columns_are_named():
+    for q, f in [(np.ones(2), np.ones(3)), (np.ones(4), np.ones(3)), (np.ones(3), np.ones(2))]:
+        with pytest.raises(ValueError, match="must have 3 columns"):
+            distribute_tensions(q, f, P)
