@@ -291,3 +291,60 @@ def test_a_failed_episode_never_recovers_without_an_audit():
     # small held error after a failure (a ground strike on the reference): still censored
     err[-1] = [0.0, 0.0, 0.01]
     assert failed(held_negative) == pytest.approx((K - (lived - 1)) * DT)
+
+
+def test_per_axis_rmse_of_a_vertical_error():
+    err = np.tile([0.0, 0.0, 0.3], (K, 1))
+    err[::2, 2] = -0.1  # alternating −0.1 and 0.3: RMS √((0.01 + 0.09) / 2)
+    m = episode_metrics(trace(error=err))
+    assert m["rmse_z_m"] == pytest.approx(np.sqrt(0.05))
+    assert (m["rmse_x_m"], m["rmse_y_m"]) == (0.0, 0.0)
+
+
+def test_chattering_counts_power_above_5_hz_only():
+    # DESIGN §9: the fraction of tension-signal power above 5 Hz; a 4.5 Hz tone is below
+    t = DT * np.arange(1, K + 1)
+    signal = 30 + np.sin(2 * np.pi * 4.5 * t) + 0.5 * np.sin(2 * np.pi * 6.0 * t)
+    cmd = np.repeat(signal[:, None], 4, axis=1)
+    m = episode_metrics(trace(tensions_cmd=cmd))
+    assert m["tension_hf_fraction"] == pytest.approx(0.25 / 1.25, rel=1e-9)
+
+
+def test_rmse_after_reach_starts_at_the_first_step_inside_for_good():
+    err = np.zeros((K, 3))
+    err[:300, 0] = 0.5
+    err[300:, 1] = 0.01
+    err[300, 1] = 0.04  # the first step back inside the band counts
+    m = episode_metrics(trace(error=err))
+    expected = np.sqrt((0.04**2 + (K - 301) * 0.01**2) / (K - 300))
+    assert m["rmse_after_reach_m"] == pytest.approx(expected, rel=1e-12)
+
+
+def test_the_first_bad_value_is_the_one_named():
+    episodes = [dict.fromkeys(METRICS, 1.0) for _ in range(3)]
+    episodes[1]["rmse_m"] = float("nan")
+    episodes[2]["rmse_m"] = float("inf")
+    with pytest.raises(ValueError, match=r"^episode 1: metric rmse_m is nan$"):
+        aggregate(episodes)
+
+
+def test_a_blow_up_of_every_signal_at_the_first_step_holds_the_reset_values():
+    nan = np.full((K, 4), np.nan)
+    tr = trace(
+        error=np.full((K, 3), np.nan),
+        velocity_error=np.full((K, 3), np.nan),
+        tensions=nan,
+        tensions_cmd=nan.copy(),
+        length_rates=nan.copy(),
+        rewards=np.full(K, np.nan),
+        previous_cmd=np.array([30.0, 31.0, 32.0, 33.0]),
+        initial_error=np.array([0.0, 0.3, 0.4]),
+    )
+    held = finite_trace(tr)
+    assert held.failed
+    np.testing.assert_array_equal(held.tensions_cmd, np.tile([30.0, 31.0, 32.0, 33.0], (K, 1)))
+    np.testing.assert_array_equal(held.length_rates, np.zeros((K, 4)))
+    np.testing.assert_array_equal(held.rewards, np.zeros(K))
+    np.testing.assert_array_equal(held.velocity_error, np.zeros((K, 3)))
+    m = episode_metrics(tr)
+    assert m["tension_tv_n_per_s"] == 0.0 and m["cable_energy_j"] == 0.0 and m["return"] == 0.0
