@@ -348,3 +348,24 @@ def test_a_blow_up_of_every_signal_at_the_first_step_holds_the_reset_values():
     np.testing.assert_array_equal(held.velocity_error, np.zeros((K, 3)))
     m = episode_metrics(tr)
     assert m["tension_tv_n_per_s"] == 0.0 and m["cable_energy_j"] == 0.0 and m["return"] == 0.0
+
+
+def test_a_command_within_the_tolerance_of_a_bound_is_at_the_bound():
+    from cable_env.bench.metrics import SATURATION_TOL_N
+
+    cmd = np.full((K, 4), 30.0)
+    cmd[:, 0] = 250.0 - SATURATION_TOL_N
+    cmd[:, 1] = 5.0 + SATURATION_TOL_N
+    cmd[:, 2] = 250.0 - 2 * SATURATION_TOL_N  # beyond the tolerance: not at the bound
+    assert episode_metrics(trace(tensions_cmd=cmd))["saturation_fraction"] == 0.5
+
+
+def test_bootstrap_ci_is_the_percentile_interval_of_resampled_means():
+    from cable_env.bench.metrics import bootstrap_ci
+
+    values = np.array([0.0, 0.0, 0.0, 0.0, 1.0])
+    idx = np.random.default_rng(5).integers(0, 5, size=(2000, 5))
+    means = values[idx].mean(axis=1)
+    expected = np.quantile(means, [0.025, 0.975])
+    assert bootstrap_ci(values, np.random.default_rng(5)) == pytest.approx(tuple(expected))
+    assert bootstrap_ci(np.array([3.0]), np.random.default_rng(5)) == (3.0, 3.0)
