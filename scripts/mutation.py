@@ -321,13 +321,14 @@ def pending(rows) -> int:
 
 
 def summarise(rows) -> dict:
-    killed = survived = skipped = incompetent = 0
+    killed = survived = skipped = incompetent = unsampled = 0
     survivors = []
     for item, result in rows:
         if result is None:
             continue
         if result["worker_outcome"] == "skipped":
             skipped += 1
+            unsampled += result.get("output") == "not sampled"
         elif result["test_outcome"] == "survived":
             survived += 1
             survivors.append((item, result))
@@ -341,6 +342,7 @@ def summarise(rows) -> dict:
         "survived": survived,
         "skipped": skipped,
         "incompetent": incompetent,
+        "unsampled": unsampled,
         "score": killed / scored if scored else float("nan"),
         "survivors": survivors,
     }
@@ -378,6 +380,43 @@ def exec_session(
         raise SystemExit(f"error: cosmic-ray exec failed (exit {code})")
 
 
+def score_lines(table) -> list[str]:
+    """The score table: one row per module of ``(name, path, summary, seconds, score)``."""
+    lines = [
+        f"{'module':<12} {'killed':>7} {'survived':>9} {'not run':>8} {'score':>7} "
+        f"{'95 % interval':>15} {'minutes':>8}",
+    ]
+    for name, _, s, elapsed, score in table:
+        not_run = s["pending"] + s["unsampled"]
+        # a sample's score estimates the module's; a complete run's is exact
+        lo, hi = wilson(s["killed"], s["killed"] + s["survived"])
+        interval = f"{lo:.0%}-{hi:.0%}" if not_run else "exact"
+        minutes = "-" if elapsed is None else f"{elapsed / 60:.1f}"
+        lines.append(
+            f"{name:<12} {s['killed']:>7} {s['survived']:>9} {not_run:>8} {score:>7.1%} "
+            f"{interval:>15} {minutes:>8}"
+        )
+    return lines
+
+
+def report_sessions(base: Path, modules: list[str]) -> int:
+    """Print the score table of the sessions stored in ``base``, running nothing."""
+    table = []
+    for name in modules:
+        session = base / f"session-{name}.sqlite"
+        if not session.is_file():
+            continue
+        rows = session_rows(base, session)
+        s = summarise(rows)
+        s["pending"] = pending(rows)
+        table.append((name, TARGETS[name].path, s, None, s["score"]))
+    if not table:
+        print(f"error: no sessions in {base}", file=sys.stderr)
+        return 2
+    print("\n".join(score_lines(table)))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "_run-tests":  # cosmic-ray's test command, one mutant
@@ -399,6 +438,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--timeout", type=float, default=600.0, help="s per mutant's tests")
     parser.add_argument("--list", action="store_true", help="count mutants, run nothing")
+    parser.add_argument(
+        "--report", action="store_true", help="the scores of the sessions in --workdir, run nothing"
+    )
     parser.add_argument("--all-operators", action="store_true")
     parser.add_argument(
         "--sample",
@@ -445,6 +487,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 2
     base = args.workdir.resolve()
+    if args.report:
+        return report_sessions(base, args.modules)
     tree, seed = base / "tree", base / "seed-cache"
     if tree.exists():
         shutil.rmtree(tree)
@@ -547,16 +591,7 @@ def main(argv: list[str] | None = None) -> int:
         for name, path, todo, _, _ in table:
             print(f"{name:<12} {path:<32} {todo:>8}")
         return 0
-    lines = [
-        f"{'module':<12} {'killed':>7} {'survived':>9} {'not run':>8} {'score':>7} "
-        f"{'95 % interval':>15} {'minutes':>8}",
-    ]
-    for name, _, s, elapsed, score in table:
-        lo, hi = wilson(s["killed"], s["killed"] + s["survived"])
-        lines.append(
-            f"{name:<12} {s['killed']:>7} {s['survived']:>9} {s['pending']:>8} {score:>7.1%} "
-            f"{f'{lo:.0%}-{hi:.0%}':>15} {elapsed / 60:>8.1f}"
-        )
+    lines = score_lines(table)
     print("\n".join(lines))
     (base / "mutation-report.md").write_text(
         "\n".join([*report, "## Scores", "", "```", *lines, "```", ""]), encoding="utf-8"
