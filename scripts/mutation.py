@@ -83,7 +83,14 @@ TARGETS = {
     ),
     "wind": Target(
         "cable_env/wind.py",
-        ("tests/test_wind.py", "tests/test_seams.py", "-k", "wind or gust"),
+        (
+            "tests/test_seams.py",
+            "tests/test_wind.py",
+            "-k",
+            # the turbulence statistics (their filters live in turbulence.py) take minutes
+            # as Python; the whole-episode seams cover how wind.py adds them to the mean
+            "(wind or gust) and not welch and not statistics_across and not generator",
+        ),
         physics=True,
     ),
     # geometry is plain numpy, but part of the kernel stamp: tests that call no compiled
