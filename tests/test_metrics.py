@@ -369,3 +369,12 @@ def test_bootstrap_ci_is_the_percentile_interval_of_resampled_means():
     expected = np.quantile(means, [0.025, 0.975])
     assert bootstrap_ci(values, np.random.default_rng(5)) == pytest.approx(tuple(expected))
     assert bootstrap_ci(np.array([3.0]), np.random.default_rng(5)) == (3.0, 3.0)
+
+
+def test_a_zero_margin_is_feasible_and_a_nan_one_is_not():
+    margin = np.full(K, 3.0)
+    margin[:100] = 0.0  # on the boundary of the capacity: holdable
+    margin[100:150] = -0.5
+    margin[150:160] = np.nan  # a blown-up wind counts against the scenario
+    m = episode_metrics(trace(reference_margin=margin))
+    assert m["infeasible_fraction"] == pytest.approx(60 / K)
