@@ -27,28 +27,6 @@ ROOT = Path(__file__).resolve().parent.parent
 P = PlantParams()
 DT = 0.01
 
-TINY = {
-    "n_envs": 2,
-    "residual_scale": 20.0,
-    "policy_kwargs": {"net_arch": [8, 8]},
-    "eval_freq": 10_000_000,
-    "eval_seeds": [10_000],
-    "eval_scenarios": ["base-wind"],
-    "checkpoint_freq": 200,
-    "torch_threads": 1,
-}
-HYPER = {
-    "sac": {"learning_starts": 50, "batch_size": 32, "buffer_size": 2000},
-    "td3": {"learning_starts": 50, "batch_size": 32, "buffer_size": 2000, "action_noise_std": 0.1},
-    "ppo": {"n_steps": 64, "batch_size": 32, "n_epochs": 1},
-}
-
-
-def tiny_config(tmp_path: Path, algo: str) -> Path:
-    path = tmp_path / f"{algo}.yaml"
-    path.write_text(yaml.safe_dump({"algo": algo, **TINY, "hyperparameters": HYPER[algo]}))
-    return path
-
 
 @pytest.mark.parametrize("algo", ["sac", "td3", "ppo"])
 def test_untrained_residual_is_exactly_msmc(algo):
@@ -86,9 +64,9 @@ def test_training_env_follows_sb3_conventions():
 
 
 @pytest.mark.parametrize("algo", ["sac", "td3", "ppo"])
-def test_smoke_training_save_load_and_resume(tmp_path, algo):
+def test_smoke_training_save_load_and_resume(tmp_path, tiny_training_config, algo):
     out = tmp_path / "run"
-    cfg = tiny_config(tmp_path, algo)
+    cfg = tiny_training_config(algo)
     train(TrainArgs(algo, 300, 0, out, config=cfg, progress=False))
     for name in (
         "model.zip",
@@ -121,11 +99,11 @@ def test_smoke_training_save_load_and_resume(tmp_path, algo):
     assert json.loads((out / "profile.json").read_text())["timesteps"] >= 600
 
 
-def test_train_refuses_to_overwrite_and_checks_configs(tmp_path):
+def test_train_refuses_to_overwrite_and_checks_configs(tmp_path, tiny_training_config):
     out = tmp_path / "run"
-    train(TrainArgs("sac", 100, 0, out, config=tiny_config(tmp_path, "sac"), progress=False))
+    train(TrainArgs("sac", 100, 0, out, config=tiny_training_config("sac"), progress=False))
     with pytest.raises(ValueError, match="already holds a run"):
-        train(TrainArgs("sac", 100, 0, out, config=tiny_config(tmp_path, "sac"), progress=False))
+        train(TrainArgs("sac", 100, 0, out, config=tiny_training_config("sac"), progress=False))
     bad = tmp_path / "bad.yaml"
     bad.write_text("algo: sac\nlearning_rat: 0.1\n")
     with pytest.raises(ValueError, match="unknown field"):
@@ -158,23 +136,16 @@ def test_train_cli_bad_input_is_one_line(tmp_path, args, needle):
     assert len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0], res.stderr
 
 
-def test_shaped_training_saves_its_task_and_validates_against_msmc(tmp_path):
+def test_shaped_training_saves_its_task_and_validates_against_msmc(tmp_path, tiny_training_config):
     from agents.residual import saved_residual_config
     from agents.training import validate
 
     shaping = {"filter_tau": 0.05, "previous_residual": True, "history": 1, "fine_error": True}
-    cfg = tmp_path / "ppo.yaml"
-    cfg.write_text(
-        yaml.safe_dump(
-            {
-                "algo": "ppo",
-                **TINY,
-                "residual_scale": 6.0,
-                "residual": shaping,
-                "caps": {"temporal": 0.5, "spatial": 0.5, "batch_size": 16},
-                "hyperparameters": HYPER["ppo"],
-            }
-        )
+    cfg = tiny_training_config(
+        "ppo",
+        residual_scale=6.0,
+        residual=shaping,
+        caps={"temporal": 0.5, "spatial": 0.5, "batch_size": 16},
     )
     out = tmp_path / "run"
     train(TrainArgs("ppo", 128, 0, out, config=cfg, progress=False))

@@ -553,29 +553,6 @@ def test_damaged_model_is_one_line(pendulum_model, tmp_path, entry, content, nee
 
 
 # -------------------------------------------------------------------------- train.py
-TINY = {
-    "algo": "ppo",
-    "n_envs": 2,
-    "residual_scale": 20.0,
-    "policy_kwargs": {"net_arch": [8, 8]},
-    "eval_freq": 10_000_000,
-    "eval_seeds": [10_000],
-    "eval_scenarios": ["base-wind"],
-    "checkpoint_freq": 200,
-    "torch_threads": 1,
-    "hyperparameters": {"n_steps": 64, "batch_size": 32, "n_epochs": 1},
-}
-
-
-def _config(tmp_path: Path, **changes) -> Path:
-    import yaml
-
-    cfg = {**TINY, **changes}
-    path = tmp_path / "cfg.yaml"
-    path.write_text(yaml.safe_dump(cfg))
-    return path
-
-
 @pytest.mark.parametrize(
     ("changes", "needle"),
     [
@@ -589,12 +566,23 @@ def _config(tmp_path: Path, **changes) -> Path:
         ({"hyperparameters": {"n_steps": 10**13}}, "the ppo buffer needs about"),
     ],
 )  # fmt: skip
-def test_bad_settings_are_refused_before_the_folder_is_made(tmp_path, changes, needle):
+def test_bad_settings_are_refused_before_the_folder_is_made(
+    tmp_path, tiny_training_config, changes, needle
+):
     from agents.training import TrainArgs, train
 
     out = tmp_path / "run"
     with pytest.raises(ValueError) as info:
-        train(TrainArgs("ppo", 300, 0, out, config=_config(tmp_path, **changes), progress=False))
+        train(
+            TrainArgs(
+                "ppo",
+                300,
+                0,
+                out,
+                config=tiny_training_config("ppo", name="cfg", **changes),
+                progress=False,
+            )
+        )
     assert needle in str(info.value)
     assert not out.exists()
 
@@ -641,7 +629,9 @@ def test_a_save_killed_half_way_leaves_the_old_checkpoint(tmp_path):
     assert [p.name for p in folder.iterdir()] == ["ckpt_100_steps.zip"]
 
 
-def test_ctrl_c_before_training_promises_no_checkpoint(tmp_path, monkeypatch, capsys):
+def test_ctrl_c_before_training_promises_no_checkpoint(
+    tmp_path, tiny_training_config, monkeypatch, capsys
+):
     import importlib.util
 
     import agents.training as training
@@ -658,7 +648,7 @@ def test_ctrl_c_before_training_promises_no_checkpoint(tmp_path, monkeypatch, ca
     out = tmp_path / "run"
     status = script.main(
         ["--algo", "ppo", "--timesteps", "300", "--out", str(out), "--config",
-         str(_config(tmp_path)), "--no-progress"]
+         str(tiny_training_config("ppo", name="cfg")), "--no-progress"]
     )  # fmt: skip
     err = capsys.readouterr().err
     assert status == 130
@@ -667,7 +657,7 @@ def test_ctrl_c_before_training_promises_no_checkpoint(tmp_path, monkeypatch, ca
 
 
 @pytest.mark.slow
-def test_run_folder_belongs_to_one_run(tmp_path, capsys):
+def test_run_folder_belongs_to_one_run(tmp_path, tiny_training_config, capsys):
     import json
     import zipfile
 
@@ -676,7 +666,7 @@ def test_run_folder_belongs_to_one_run(tmp_path, capsys):
     from agents.runs import NothingToDo, checkpoint_paths
     from agents.training import TrainArgs, train
 
-    out, cfg = tmp_path / "run", _config(tmp_path)
+    out, cfg = tmp_path / "run", tiny_training_config("ppo", name="cfg")
     train(TrainArgs("ppo", 300, 0, out, config=cfg, progress=False))
     done = checkpoint_paths(out / "checkpoints")[0][1]
     assert done >= 300
@@ -718,7 +708,7 @@ def _umask() -> int:
 
 
 @pytest.mark.slow
-def test_ctrl_c_during_training_writes_a_checkpoint(tmp_path):
+def test_ctrl_c_during_training_writes_a_checkpoint(tmp_path, tiny_training_config):
     import subprocess
     import sys
     import time
@@ -726,7 +716,7 @@ def test_ctrl_c_during_training_writes_a_checkpoint(tmp_path):
     from agents.runs import readable_checkpoints
 
     out = tmp_path / "run"
-    cfg = _config(tmp_path, checkpoint_freq=10**9)  # no periodic checkpoint
+    cfg = tiny_training_config("ppo", name="cfg", checkpoint_freq=10**9)  # no periodic checkpoint
     proc = subprocess.Popen(
         [sys.executable, str(ROOT / "train.py"), "--algo", "ppo", "--timesteps", "10000000",
          "--out", str(out), "--config", str(cfg), "--no-progress"],
