@@ -378,3 +378,19 @@ def test_a_zero_margin_is_feasible_and_a_nan_one_is_not():
     margin[150:160] = np.nan  # a blown-up wind counts against the scenario
     m = episode_metrics(trace(reference_margin=margin))
     assert m["infeasible_fraction"] == pytest.approx(60 / K)
+
+
+def test_the_chattering_share_does_not_depend_on_the_amplitude():
+    t = DT * np.arange(1, K + 1)
+    tones = np.sin(2 * np.pi * 1.0 * t) + 0.5 * np.sin(2 * np.pi * 20.0 * t)
+    for scale in (1e-4, 1.0, 50.0):  # total power far below and above 1 N²
+        cmd = np.repeat((30 + scale * tones)[:, None], 4, axis=1)
+        m = episode_metrics(trace(tensions_cmd=cmd))
+        assert m["tension_hf_fraction"] == pytest.approx(0.2, rel=1e-6), scale
+
+
+def test_bootstrap_ci_of_two_values_spans_them():
+    from cable_env.bench.metrics import bootstrap_ci
+
+    # resampled means of (0, 1) are 0, 0.5 or 1: the 95 % interval is [0, 1]
+    assert bootstrap_ci(np.array([0.0, 1.0]), np.random.default_rng(0)) == (0.0, 1.0)
