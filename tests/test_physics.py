@@ -275,3 +275,18 @@ def test_a_batch_wider_than_the_lanes_integrates_each_robot_alone_and_exactly(su
         np.testing.assert_allclose(batch[0][i], sol.y[:3, -1], atol=1e-7)
         np.testing.assert_allclose(batch[1][i], sol.y[3:6, -1], atol=1e-6)
         np.testing.assert_allclose(batch[2][i], sol.y[6:10, -1], atol=1e-6)
+
+
+def test_geometry_null_vector_of_one_and_of_many_structure_matrices():
+    q = np.array([[9.0, 5.0, 4.5], [3.0, 10.0, 2.0], [17.0, 1.5, 8.0]])
+    w = geometry.structure_matrix(q, P)  # (3, 3, 4)
+    many = geometry.null_vector(w)
+    for i in range(3):
+        one = geometry.null_vector(w[i])  # a single (3, 4) matrix
+        assert one.shape == (1, 4)
+        np.testing.assert_allclose(one[0], many[i], atol=1e-15)
+        np.testing.assert_allclose(w[i] @ one[0], 0.0, atol=1e-12)
+        assert np.linalg.norm(one[0]) == pytest.approx(1.0)
+        # the null space of a rank-3 W is one line: h is ± the SVD's last right vector
+        svd = np.linalg.svd(w[i])[2][-1]
+        assert abs(abs(svd @ one[0]) - 1.0) < 1e-12
