@@ -293,6 +293,32 @@ def reopen_survivors(session: Path) -> int:
     return count
 
 
+PARKED = "parked: not run yet, set aside while the survivors rerun"
+
+
+def park_pending(session: Path) -> int:
+    """Set the mutants not run yet aside (as skipped), so that an exec runs only the
+    reopened survivors; :func:`unpark` makes them pending again. Returns how many."""
+    from cosmic_ray.work_db import WorkDB, use_db
+    from cosmic_ray.work_item import WorkerOutcome, WorkResult
+
+    with use_db(str(session), WorkDB.Mode.open) as db:
+        items = list(db.pending_work_items)
+        parked = WorkResult(output=PARKED, worker_outcome=WorkerOutcome.SKIPPED)
+        for item in items:
+            db.set_result(item.job_id, parked)
+    return len(items)
+
+
+def unpark(session: Path) -> None:
+    from cosmic_ray.work_db import WorkDB, WorkResultStorage, use_db
+
+    with use_db(str(session), WorkDB.Mode.open) as db, db._session_maker.begin() as s:
+        s.query(WorkResultStorage).filter(WorkResultStorage.output == PARKED).delete(
+            synchronize_session=False
+        )
+
+
 def sample_session(session: Path, fraction: float, seed: int) -> None:
     """Keep a seeded random ``fraction`` of the pending mutants; mark the rest skipped.
 
@@ -466,7 +492,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--rerun-survivors",
         action="store_true",
-        help="as --resume, and run the survivors again against the current tests",
+        help="run the survivors of the stored sessions again against the current tests "
+        "(with --resume, also the mutants not run yet)",
     )
     parser.add_argument(
         "--budget",
@@ -533,7 +560,11 @@ def main(argv: list[str] | None = None) -> int:
                 )
                 return 2
             if args.rerun_survivors:
+                # only the survivors, unless --resume asks for the mutants not run yet too
+                parked = 0 if args.resume else park_pending(session)
                 print(f"{name}: {reopen_survivors(session)} survivors to rerun", flush=True)
+                if parked:
+                    print(f"{name}: {parked} mutants not run yet are left for --resume")
         else:
             stamp.unlink(missing_ok=True)
             init_session(tree, session, config)
@@ -572,7 +603,10 @@ def main(argv: list[str] | None = None) -> int:
             flush=True,
         )
         start = time.monotonic()
-        exec_session(tree, config, session, target.path, args.budget)
+        try:
+            exec_session(tree, config, session, target.path, args.budget)
+        finally:
+            unpark(session)
         elapsed = time.monotonic() - start
         rows = session_rows(tree, session)
         s = summarise(rows)
