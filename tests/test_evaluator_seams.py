@@ -256,3 +256,57 @@ def test_only_a_privileged_policy_is_prepared_with_the_true_plants():
 def test_rollout_refuses_an_empty_seed_list():
     with pytest.raises(ValueError, match="at least one seed"):
         rollout(SquareWave(), "paper", seeds=[])
+
+
+def test_the_scored_errors_are_reference_minus_state(scripted_run):
+    rec = scripted_run.record
+    for i, (trace, m) in enumerate(zip(scripted_run.traces, scripted_run.metrics, strict=True)):
+        error = rec["q_ref"][:, i] - rec["q"][:, i]
+        np.testing.assert_array_equal(trace.error, error)
+        np.testing.assert_array_equal(trace.velocity_error, rec["qd_ref"][:, i] - rec["qd"][:, i])
+        assert np.abs(error).max() > 1e-3  # the square wave moves the payload off the centre
+        assert m["rmse_m"] == pytest.approx(np.sqrt(np.mean(np.sum(error**2, axis=1))))
+        # at reset the payload hangs at the hover point: no error yet
+        np.testing.assert_array_equal(trace.initial_error, np.zeros(3))
+
+
+def test_the_error_at_reset_is_the_start_offset(write_toml):
+    path = write_toml(
+        HOVER.format(name="offset-centre", base=0.0).replace(
+            'trajectory = "hover"', 'trajectory = "hover"\ninitial_offset = [0.05, -0.02, 0.0]'
+        )
+    )
+    done = rollout(SquareWave(), str(path), seeds=[0])
+    np.testing.assert_allclose(done.traces[0].initial_error, [-0.05, 0.02, 0.0], atol=1e-12)
+
+
+class Watching(SquareWave):
+    """Records what the evaluator hands ``predict``; privileged or not, or undeclared."""
+
+    def __init__(self, privileged: bool | None) -> None:
+        super().__init__()
+        if privileged is not None:
+            self.privileged = privileged
+        self.infos, self.starts, self.prepared = [], [], False
+
+    def prepare(self, spec, seeds, plants=None):
+        self.prepared = True
+
+    def predict(self, obs, deterministic=True, episode_start=None, info=None):
+        self.infos.append(info)
+        self.starts.append(np.array(episode_start))
+        return super().predict(obs, deterministic, episode_start, info)
+
+
+@pytest.mark.parametrize("privileged", [True, False, None])
+def test_only_a_privileged_policy_reads_info_and_each_episode_starts_once(write_toml, privileged):
+    path = str(write_toml(HOVER.format(name="still-centre", base=0.0)))
+    policy = Watching(privileged)
+    rollout(policy, path, seeds=[0, 1])
+    assert len(policy.infos) == STEPS
+    if privileged:
+        assert all(isinstance(i, dict) and "wind_force" in i for i in policy.infos)
+    else:  # declared honest, or not declared at all: nothing privileged reaches it
+        assert all(i is None for i in policy.infos) and not policy.prepared
+    assert policy.starts[0].tolist() == [True, True]
+    assert not np.any(policy.starts[1:])

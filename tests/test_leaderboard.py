@@ -335,3 +335,17 @@ def test_failed_and_blown_up_episodes_are_scored_on_the_board():
     assert survival["time_beyond_10cm_s"] == pytest.approx((1 + 151 + 21) * 0.01 / 3)
     assert survival["max_excursion_m"] == pytest.approx(0.9)
     assert np.isfinite(doc["policies"]["fragile"]["per_scenario"]["storm"]["rmse_m"]["mean"])
+
+
+def test_the_committed_leaderboard_was_scored_on_the_scenarios_as_they_are():
+    """A scenario edited after the last regeneration changes its hash: regenerate."""
+    import cable_env
+    from cable_env.bench.evaluation import DEFAULT_SEEDS, scenario_hash
+
+    doc = json.loads((ROOT / "leaderboard" / "leaderboard.json").read_text())
+    hashes = doc["meta"]["scenario_hashes"]
+    assert set(hashes) == set(doc["scenarios"])
+    for name, digest in hashes.items():
+        assert digest == scenario_hash(cable_env.get_scenario(name)), name
+    # the README's default: seeds 0-4, the leaderboard's too
+    assert DEFAULT_SEEDS == (0, 1, 2, 3, 4) and doc["meta"]["seeds"] == list(DEFAULT_SEEDS)
