@@ -7,6 +7,7 @@ import itertools
 import math
 import pickle
 import tomllib
+from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -560,3 +561,46 @@ def test_random_component_differs_between_seeds_and_repeats_within():
     a, b, c = first_winds(0), first_winds(0), first_winds(1)
     np.testing.assert_array_equal(a, b)
     assert np.abs(a - c).max() > 1e-3
+
+
+def test_wind_samples_of_a_step_equal_the_wind_at_each_sample_time():
+    """The kernel's fast per-step sampling (windows, rotations, interpolated turbulence)
+    against the pointwise wind, for steps that start before, inside and after each
+    component's window, including gust and ramp starts that fall inside a step."""
+    from cable_env.wind import fill_wind_samples, wind_velocity_one
+
+    spec = WindSpec(
+        base=5.0,
+        heading_deg=30.0,
+        heading_rate_deg_s=2.0,
+        gusts=(Gust(4.003, 3.0, 6.0), Gust(9.0, 1.0, 2.0)),
+        ramp=Ramp(10.004, 13.0, 3.0, 4.0),
+        random=RandomWind(1.0, 2.0),
+        eog=ExtremeOperatingGust(start=2.006, amplitude=3.0, period=2.5),
+    )
+    dt, nsub = 0.01, 10
+    h = dt / nsub
+    for turn in (True, False):
+        w = (
+            spec.encode(dt, nsub)
+            if turn
+            else replace(spec, heading_rate_deg_s=0.0).encode(dt, nsub)
+        )
+        w[L.W_RAND_AMP], w[L.W_RAND_PHASE] = 0.7, 0.3  # a reset's draw
+        rng = np.random.default_rng(int(turn))
+        starts = [0.0, 1.995, 2.0, 2.005, 4.0, 4.005, 7.0, 7.002, 9.0, 10.0, 10.003, 16.0, 26.0]
+        for t0 in starts + list(rng.uniform(0.0, 30.0, 40)):
+            turb0, turb1 = rng.normal(0.0, 1.0, 3), rng.normal(0.0, 1.0, 3)
+            buf = np.empty(3 * (2 * nsub + 1))
+            speed = fill_wind_samples(w, t0, h, nsub, dt, turb0, turb1, buf)
+            for i in range(2 * nsub + 1):
+                t = t0 + i * h / 2
+                tu, tv, tw = turb0 + (i * h / 2 / dt) * (turb1 - turb0)
+                want = wind_velocity_one(w, t, tu, tv, tw)
+                np.testing.assert_allclose(buf[3 * i : 3 * i + 3], want[:3], atol=1e-9)
+            assert speed == pytest.approx(want[3], abs=1e-9)
+
+
+def test_a_ramp_hold_must_not_be_negative():
+    with pytest.raises(ValueError, match="hold"):
+        Ramp(10.0, 13.0, -0.5, 4.0)
