@@ -310,3 +310,45 @@ def test_only_a_privileged_policy_reads_info_and_each_episode_starts_once(write_
         assert all(i is None for i in policy.infos) and not policy.prepared
     assert policy.starts[0].tolist() == [True, True]
     assert not np.any(policy.starts[1:])
+
+
+def test_evaluate_scores_with_the_audit_it_is_given_or_makes(write_toml):
+    from cable_env.bench.audit import ScenarioAudit, SeedAudit, audit_scenario
+
+    path = str(write_toml(HOVER.format(name="still-centre", base=0.0)))
+    made = evaluate(SquareWave(), [path], seeds=[0, 1])["scenarios"]["still-centre"]
+    audit = audit_scenario(path, [0, 1])
+    assert made["track"] == audit.track == "tracking"
+    assert made["audit"] == audit.to_json()
+    # a given audit is the one used: here a made-up one that calls the scenario a gale
+    gale = [SeedAudit(s, -3.0, 1.0, np.full(STEPS, -3.0)) for s in (0, 1)]
+    given = ScenarioAudit("still-centre", (0, 1), tuple(gale), "survival", -3.0, 1.0, 0.0)
+    used = evaluate(SquareWave(), [path], seeds=[0, 1], audits={"still-centre": given})
+    assert used["scenarios"]["still-centre"]["track"] == "survival"
+    assert used["per_scenario"]["still-centre"]["infeasible_fraction"]["mean"] == 1.0
+
+
+def test_an_audit_missing_a_seed_is_named(write_toml):
+    from cable_env.bench.audit import audit_scenario
+
+    path = str(write_toml(HOVER.format(name="still-centre", base=0.0)))
+    audit = audit_scenario(path, [0, 1])
+    with pytest.raises(ValueError, match=r"does not cover seed 7$"):
+        rollout(SquareWave(), path, seeds=[0, 7], audit=audit)
+
+
+def test_a_non_finite_metric_of_any_episode_is_refused(write_toml, monkeypatch):
+    from cable_env.bench import evaluation
+
+    real = evaluation.episode_metrics
+    calls = []
+
+    def second_is_nan(trace):
+        m = real(trace)
+        calls.append(m)
+        return {**m, "rmse_m": float("nan")} if len(calls) == 2 else m
+
+    monkeypatch.setattr(evaluation, "episode_metrics", second_is_nan)
+    path = str(write_toml(HOVER.format(name="still-centre", base=0.0)))
+    with pytest.raises(ValueError, match=r"scenario 'still-centre' seed 4: metric rmse_m is nan"):
+        rollout(SquareWave(), path, seeds=[3, 4])
