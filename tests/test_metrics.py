@@ -363,7 +363,7 @@ def test_a_command_within_the_tolerance_of_a_bound_is_at_the_bound():
 def test_bootstrap_ci_is_the_percentile_interval_of_resampled_means():
     from cable_env.bench.metrics import bootstrap_ci
 
-    values = np.array([0.0, 0.0, 0.0, 0.0, 1.0])
+    values = np.random.default_rng(9).normal(size=5)  # continuous: every quantile differs
     idx = np.random.default_rng(5).integers(0, 5, size=(2000, 5))
     means = values[idx].mean(axis=1)
     expected = np.quantile(means, [0.025, 0.975])
@@ -394,3 +394,36 @@ def test_bootstrap_ci_of_two_values_spans_them():
 
     # resampled means of (0, 1) are 0, 0.5 or 1: the 95 % interval is [0, 1]
     assert bootstrap_ci(np.array([0.0, 1.0]), np.random.default_rng(0)) == (0.0, 1.0)
+
+
+def test_a_constant_command_has_no_chattering_and_the_slowest_bin_counts():
+    assert episode_metrics(trace())["tension_hf_fraction"] == 0.0  # constant 30 N
+    t = DT * np.arange(1, K + 1)
+    # 0.1 Hz is the first bin of a 10 s record; 20 Hz is above the cut
+    signal = 30 + np.sin(2 * np.pi * 0.1 * t) + 0.5 * np.sin(2 * np.pi * 20.0 * t)
+    cmd = np.repeat(signal[:, None], 4, axis=1)
+    assert episode_metrics(trace(tensions_cmd=cmd))["tension_hf_fraction"] == pytest.approx(0.2)
+
+
+def test_labels_name_the_first_bad_episode():
+    episodes = [dict.fromkeys(METRICS, 1.0) for _ in range(3)]
+    episodes[0]["iae_m_s"] = float("nan")
+    episodes[2]["iae_m_s"] = float("nan")
+    with pytest.raises(ValueError, match=r"^seed 0: metric iae_m_s is nan$"):
+        aggregate(episodes, labels=["seed 0", "seed 1", "seed 2"])
+
+
+def test_a_blow_up_at_the_first_step_alone_needs_the_reset_error():
+    err = np.zeros((K, 3))
+    err[0] = np.nan  # only the first step
+    with pytest.raises(ValueError, match="initial_error"):
+        episode_metrics(trace(error=err))
+
+
+def test_an_error_exactly_on_the_band_is_inside_it():
+    err = np.zeros((K, 3))
+    err[:300, 0] = 0.5
+    err[300:, 0] = 0.05  # the 5 cm band itself
+    m = episode_metrics(trace(error=err))
+    assert m["settling_time_s"] == pytest.approx(300 * DT)
+    assert m["rmse_after_reach_m"] == pytest.approx(0.05)

@@ -369,3 +369,59 @@ def test_seed_mismatch_is_found_in_either_order_and_the_first_unknown_track_name
     two = per_seed_of({"msmc": {"a": [1.0], "b": [1.0]}})
     with pytest.raises(ValueError, match="unknown track 'glide'"):  # the first by name
         track_scores(two, {"a": "hover", "b": "glide"}, {})
+
+
+def test_tracks_read_from_json_and_the_first_missing_scenario_named():
+    import json
+
+    per_seed = per_seed_of({"msmc": {"a": [1.0], "b": [2.0]}, "pd": {"a": [2.0], "b": [2.0]}})
+    tracks = json.loads(json.dumps({"a": "tracking", "b": "survival"}))
+    res = track_scores(per_seed, tracks, {})
+    assert res["pd"]["tracking"]["scenarios"] == ["a"]
+    assert res["pd"]["survival"]["scenarios"] == ["b"]
+    assert res["pd"]["tracking"]["rmse_ratio_gmean"] == pytest.approx(2.0)
+    three = {"a": "tracking", "b": "tracking", "c": "tracking"}
+    with pytest.raises(ValueError, match="has no results on scenario 'b'"):
+        track_scores(per_seed_of({"msmc": {"a": [1.0]}}), three, {})
+
+
+def test_leave_one_out_ratios_are_not_rounded():
+    doc = {
+        "scenarios": {"a": {"track": "tracking"}, "b": {"track": "tracking"}},
+        "policies": {
+            "msmc": {"per_seed": {"a": {"rmse_m": [2.0]}, "b": {"rmse_m": [4.0]}}},
+            "pd": {"per_seed": {"a": {"rmse_m": [5.0]}, "b": {"rmse_m": [4.0]}}},
+        },
+    }
+    # ratios 2.5 and 1: gmean √2.5; without a: 1, without b: 2.5
+    out = scoring.leave_one_out_from_leaderboard(doc)["pd"]
+    assert out == pytest.approx({"a": 1 / np.sqrt(2.5) - 1, "b": 2.5 / np.sqrt(2.5) - 1})
+
+
+def test_track_scores_bootstrap_defaults_match_the_committed_leaderboard():
+    import json
+    from pathlib import Path
+
+    meta = json.loads(
+        (Path(__file__).resolve().parent.parent / "leaderboard" / "leaderboard.json").read_text()
+    )["meta"]["bootstrap"]
+    assert (meta["resamples"], meta["level"]) == (scoring.RESAMPLES, scoring.LEVEL)
+    rng = np.random.default_rng(4)
+    per_seed = per_seed_of(
+        {"msmc": {"a": list(rng.lognormal(size=8))}, "pd": {"a": list(rng.lognormal(size=8))}}
+    )
+    default = track_scores(per_seed, {"a": "tracking"}, {})
+    assert default == track_scores(per_seed, {"a": "tracking"}, {}, seed=meta["seed"])
+    assert default != track_scores(per_seed, {"a": "tracking"}, {}, seed=meta["seed"] + 1)
+
+
+def test_probability_of_improvement_of_resamples_is_one_value_per_resample():
+    rng = np.random.default_rng(8)
+    a, b = rng.lognormal(size=(7, 4, 2)), rng.lognormal(size=(7, 3, 2))
+
+    def poi(pairs):  # P(X < Y) + ½ P(X = Y) over every (episode, reference episode) pair
+        x, y = pairs[:, 0], pairs[:, 1]
+        return np.mean([(xi < yj) + 0.5 * (xi == yj) for xi in x for yj in y])
+
+    expected = [(poi(a[r]) + poi(b[r])) / 2 for r in range(7)]
+    np.testing.assert_allclose(probability_of_improvement([a, b]), expected, rtol=1e-12)
