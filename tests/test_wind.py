@@ -604,3 +604,14 @@ def test_wind_samples_of_a_step_equal_the_wind_at_each_sample_time():
 def test_a_ramp_hold_must_not_be_negative():
     with pytest.raises(ValueError, match="hold"):
         Ramp(10.0, 13.0, -0.5, 4.0)
+
+
+def test_a_ramp_must_peak_after_it_starts():
+    with pytest.raises(ValueError, match="peak"):
+        Ramp(13.0, 10.0, 3.0, 4.0)
+
+
+def test_wind_speed_without_a_draw_has_no_random_component():
+    spec = WindSpec(base=5.0, gusts=(Gust(4, 3, 6),), random=RandomWind(1.0, 2.0))
+    plain = WindSpec(base=5.0, gusts=(Gust(4, 3, 6),))
+    np.testing.assert_array_equal(spec.speed(T), plain.speed(T))  # R = 0 until a reset draws it
