@@ -140,12 +140,22 @@ TARGETS = {
     ),
     "residual": Target(
         "agents/residual.py",
-        ("tests/test_agents.py", "tests/test_residual_env.py", "-k", "not smoke or ppo"),
+        (
+            "tests/test_residual_core.py",
+            "tests/test_agents.py",
+            "tests/test_residual_env.py",
+            "-k",
+            "not smoke or ppo",
+        ),
     ),
     # The residual task itself: u = u_MSMC + s·a, its filter, rate limit and reward.
     "residual_env": Target(
         "agents/residual_env.py",
-        ("tests/test_residual_env.py", "tests/test_seams.py", "tests/test_smoothness.py"),
+        (
+            "tests/test_residual_core.py",
+            "tests/test_residual_env.py",
+            "tests/test_smoothness.py",
+        ),
     ),
     "audit": Target("cable_env/bench/audit.py", ("tests/test_audit.py", "tests/test_capacity.py")),
     "scoring": Target("cable_env/bench/scoring.py", ("tests/test_scoring.py",)),
