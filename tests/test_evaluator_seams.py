@@ -224,10 +224,13 @@ def test_a_policy_own_clipping_counts_as_clipped(write_toml):
     for m in own.metrics:
         assert m["clipped_fraction"] == pytest.approx(30 / STEPS, abs=1e-12)
         assert m["saturation_fraction"] == pytest.approx(25 / (4 * STEPS), abs=1e-12)
-    # A flag of another shape (a policy reset for another batch size) is not read.
-    other = rollout(OwnAllocator(shape_of=3), path, seeds=[0, 1])
-    for m in other.metrics:
-        assert m["clipped_fraction"] == pytest.approx(12 / STEPS, abs=1e-12)
+    # A flag of another shape (a policy reset for another batch size) is not read, even
+    # one that would broadcast.
+    for shape_of in (3, 1):
+        other = rollout(OwnAllocator(shape_of=shape_of), path, seeds=[0, 1])
+        for m in other.metrics:
+            assert m["clipped_fraction"] == pytest.approx(12 / STEPS, abs=1e-12)
+    assert other.record == {}  # time series only when asked for
 
 
 class Preparing(SquareWave):
@@ -334,7 +337,7 @@ def test_an_audit_missing_a_seed_is_named(write_toml):
     path = str(write_toml(HOVER.format(name="still-centre", base=0.0)))
     audit = audit_scenario(path, [0, 1])
     with pytest.raises(ValueError, match=r"does not cover seed 7$"):
-        rollout(SquareWave(), path, seeds=[0, 7], audit=audit)
+        rollout(SquareWave(), path, seeds=[0, 7, 9], audit=audit)
 
 
 def test_a_non_finite_metric_of_any_episode_is_refused(write_toml, monkeypatch):
