@@ -363,8 +363,8 @@ def test_a_command_within_the_tolerance_of_a_bound_is_at_the_bound():
 def test_bootstrap_ci_is_the_percentile_interval_of_resampled_means():
     from cable_env.bench.metrics import bootstrap_ci
 
-    values = np.random.default_rng(9).normal(size=5)  # continuous: every quantile differs
-    idx = np.random.default_rng(5).integers(0, 5, size=(2000, 5))
+    values = np.random.default_rng(9).normal(size=40)  # resampled means without ties
+    idx = np.random.default_rng(5).integers(0, 40, size=(2000, 40))
     means = values[idx].mean(axis=1)
     expected = np.quantile(means, [0.025, 0.975])
     assert bootstrap_ci(values, np.random.default_rng(5)) == pytest.approx(tuple(expected))
