@@ -290,7 +290,7 @@ class Watching(SquareWave):
         super().__init__()
         if privileged is not None:
             self.privileged = privileged
-        self.infos, self.starts, self.prepared = [], [], False
+        self.infos, self.starts, self.prepared, self.modes = [], [], False, set()
 
     def prepare(self, spec, seeds, plants=None):
         self.prepared = True
@@ -298,6 +298,7 @@ class Watching(SquareWave):
     def predict(self, obs, deterministic=True, episode_start=None, info=None):
         self.infos.append(info)
         self.starts.append(np.array(episode_start))
+        self.modes.add(deterministic)
         return super().predict(obs, deterministic, episode_start, info)
 
 
@@ -313,6 +314,7 @@ def test_only_a_privileged_policy_reads_info_and_each_episode_starts_once(write_
         assert all(i is None for i in policy.infos) and not policy.prepared
     assert policy.starts[0].tolist() == [True, True]
     assert not np.any(policy.starts[1:])
+    assert policy.modes == {True}  # a stochastic policy is scored on its mean action
 
 
 def test_evaluate_scores_with_the_audit_it_is_given_or_makes(write_toml):
@@ -355,3 +357,11 @@ def test_a_non_finite_metric_of_any_episode_is_refused(write_toml, monkeypatch):
     path = str(write_toml(HOVER.format(name="still-centre", base=0.0)))
     with pytest.raises(ValueError, match=r"scenario 'still-centre' seed 4: metric rmse_m is nan"):
         rollout(SquareWave(), path, seeds=[3, 4])
+
+
+def test_one_seed_is_enough_to_evaluate(write_toml):
+    path = str(write_toml(HOVER.format(name="still-centre", base=0.0)))
+    result = evaluate(SquareWave(), [path], seeds=[3])
+    assert result["episodes"] == 1
+    assert len(result["per_seed"]["still-centre"]["rmse_m"]) == 1
+    assert result["overall"]["rmse_m"]["std"] == 0.0
