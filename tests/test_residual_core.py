@@ -244,6 +244,10 @@ def test_observing_a_new_batch_size_restarts_every_robot():
     assert core.num_envs == 3 and core.base.resets[-1] == 3
     assert core.base.starts[-1].tolist() == [True, True, True]
     np.testing.assert_array_equal(aug[:, 28:31], 0.0)
+    # a smaller batch restarts too
+    core.base.force = np.zeros((1, 3))
+    aug = core.observe(plant_obs(1))
+    assert core.num_envs == 1 and aug.shape[0] == 1 and core.base.resets[-1] == 1
 
 
 def test_previous_residual_resets_only_for_restarting_robots():
@@ -395,6 +399,8 @@ def test_single_env_checks_actions_and_reports_its_forces():
     env = CableRobotResidualEnv("paper", config=LEGACY_CONFIG)
     assert env.metadata["render_fps"] == round(1 / env.dt) and env.dt == DT
     assert env.nominal_params == env.plant.nominal_params and env.render_mode is None
+    with pytest.raises(TypeError):
+        env.reset(0)  # Gymnasium's reset takes seed and options by keyword only
     _, info = env.reset(seed=0)
     np.testing.assert_array_equal(info["residual_force"], np.zeros(3))
     np.testing.assert_array_equal(info["base_force"], env.core.base_force[0])

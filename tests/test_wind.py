@@ -615,3 +615,9 @@ def test_wind_speed_without_a_draw_has_no_random_component():
     spec = WindSpec(base=5.0, gusts=(Gust(4, 3, 6),), random=RandomWind(1.0, 2.0))
     plain = WindSpec(base=5.0, gusts=(Gust(4, 3, 6),))
     np.testing.assert_array_equal(spec.speed(T), plain.speed(T))  # R = 0 until a reset draws it
+
+
+def test_wind_speed_with_a_draw_and_no_phase_is_the_papers_cosine():
+    # paper eq. 4 without a phase: V_r = R V_rmax cos(ω t)
+    spec = WindSpec(base=0.0, random=RandomWind(1.0, 2.0))
+    np.testing.assert_allclose(spec.speed(T, random_r=0.5), 0.5 * np.cos(2.0 * T), atol=1e-12)
