@@ -392,6 +392,8 @@ def test_env_helpers_read_mappings_over_the_defaults():
     assert _task(TaskParams(tv_weight=2.0)) == TaskParams(tv_weight=2.0)
     assert _task({"tv_weight": 3.0}) == TaskParams(tv_weight=3.0)
     assert _scenario("train") == scenario_names("train")
+    read = "".join(["tr", "ain"])  # as parsed from a config file: not the interned literal
+    assert _scenario(read) == scenario_names("train")
     assert _scenario("paper") == "paper"
 
 
