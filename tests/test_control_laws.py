@@ -97,8 +97,8 @@ def sign(x: float) -> float:
     return float(x > 0) - float(x < 0)
 
 
-# The classes' names contain "Baselines" so that the controllers' target of
-# ``scripts/mutation.py`` (``-k "baselines or msmc"``) selects every test of this file.
+# The controllers' target of ``scripts/mutation.py`` selects this file by its name
+# (``-k "control_laws or baselines or msmc"``), and also by the classes' "Baselines".
 
 
 # ----------------------------------------------------------------------------- PD
