@@ -4,7 +4,7 @@ A user's controller is named ``package.module:attribute`` (or ``path/to/file.py:
 and follows the policy protocol of :mod:`baselines.policy`:
 
 - ``attribute`` is a class or a factory called as ``attribute(params, dt)`` with the
-  *nominal* plant (:class:`cable_env.params.PlantParams`, what the controller is told)
+  *nominal* plant (:class:`cable_env.sim.params.PlantParams`, what the controller is told)
   and the control step in s. A class or factory that declares ``privileged = True`` is
   a privileged reference and is called as ``attribute(params, dt, true_params=plant)``
   with the scenario's true plant as well;
@@ -37,7 +37,7 @@ import numpy as np
 import yaml
 
 from baselines import make_policy, policy_names
-from cable_env.params import PlantParams
+from cable_env.sim.params import PlantParams
 
 __all__ = [
     "LEARNED",

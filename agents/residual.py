@@ -29,7 +29,8 @@ from agents.residual_env import (
     ResidualConfig,
     ResidualCore,
 )
-from cable_env.params import PlantParams, TaskParams
+from cable_env.sim.params import PlantParams
+from cable_env.task.reward import TaskParams
 
 __all__ = [
     "FORCE_SCALE",

@@ -63,10 +63,12 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from baselines import make_policy
-from cable_env import layout as L
-from cable_env.env import CableRobotEnv, observation_space
-from cable_env.params import PlantParams, TaskParams
+from cable_env.env import CableRobotEnv
 from cable_env.scenarios import ScenarioLike, scenario_names
+from cable_env.sim.params import PlantParams
+from cable_env.task import observation as O
+from cable_env.task.observation import observation_space
+from cable_env.task.reward import TaskParams
 from cable_env.vector_env import CableRobotVectorEnv
 
 __all__ = [
@@ -140,11 +142,11 @@ class ResidualConfig:
     def observation_size(self) -> int:
         extra = 6 + 6 * self.fine_error + 4 * self.command_lag
         extra += 3 * self.previous_residual + 6 * self.history
-        return L.OBS_SIZE + extra
+        return O.OBS_SIZE + extra
 
     def observation_space(self) -> spaces.Box:
         high = observation_space().high.copy()
-        high[L.OBS_ERR : L.OBS_ERR_RATE + 3] = EXTRA_LIMIT
+        high[O.OBS_ERROR : O.OBS_ERROR_RATE + 3] = EXTRA_LIMIT
         extra = [np.full(6 + 6 * self.fine_error + 4 * self.command_lag, EXTRA_LIMIT)]
         if self.previous_residual:
             extra.append(np.ones(3))
@@ -243,24 +245,24 @@ class ResidualCore:
     ) -> np.ndarray:
         cfg = self.config
         aug = np.empty((len(obs), cfg.observation_size), dtype=np.float32)
-        aug[:, : L.OBS_SIZE] = obs
-        err = np.clip(obs[:, L.OBS_ERR : L.OBS_ERR + 3] * ERROR_GAIN, -EXTRA_LIMIT, EXTRA_LIMIT)
-        aug[:, L.OBS_ERR : L.OBS_ERR + 3] = err
-        aug[:, L.OBS_ERR_RATE : L.OBS_ERR_RATE + 3] = np.clip(
-            obs[:, L.OBS_ERR_RATE : L.OBS_ERR_RATE + 3] * RATE_GAIN, -EXTRA_LIMIT, EXTRA_LIMIT
+        aug[:, : O.OBS_SIZE] = obs
+        err = np.clip(obs[:, O.OBS_ERROR : O.OBS_ERROR + 3] * ERROR_GAIN, -EXTRA_LIMIT, EXTRA_LIMIT)
+        aug[:, O.OBS_ERROR : O.OBS_ERROR + 3] = err
+        aug[:, O.OBS_ERROR_RATE : O.OBS_ERROR_RATE + 3] = np.clip(
+            obs[:, O.OBS_ERROR_RATE : O.OBS_ERROR_RATE + 3] * RATE_GAIN, -EXTRA_LIMIT, EXTRA_LIMIT
         )
         dh = np.clip(d_hat * FORCE_SCALE, -EXTRA_LIMIT, EXTRA_LIMIT)
-        aug[:, L.OBS_SIZE : L.OBS_SIZE + 3] = np.clip(
+        aug[:, O.OBS_SIZE : O.OBS_SIZE + 3] = np.clip(
             force * FORCE_SCALE, -EXTRA_LIMIT, EXTRA_LIMIT
         )
-        aug[:, L.OBS_SIZE + 3 : L.OBS_SIZE + 6] = dh
-        col = L.OBS_SIZE + 6
+        aug[:, O.OBS_SIZE + 3 : O.OBS_SIZE + 6] = dh
+        col = O.OBS_SIZE + 6
         if cfg.fine_error:
             aug[:, col : col + 3] = np.clip(
-                obs[:, L.OBS_ERR : L.OBS_ERR + 3] * FINE_ERROR_GAIN, -EXTRA_LIMIT, EXTRA_LIMIT
+                obs[:, O.OBS_ERROR : O.OBS_ERROR + 3] * FINE_ERROR_GAIN, -EXTRA_LIMIT, EXTRA_LIMIT
             )
             aug[:, col + 3 : col + 6] = np.clip(
-                obs[:, L.OBS_ERR_RATE : L.OBS_ERR_RATE + 3] * FINE_RATE_GAIN,
+                obs[:, O.OBS_ERROR_RATE : O.OBS_ERROR_RATE + 3] * FINE_RATE_GAIN,
                 -EXTRA_LIMIT,
                 EXTRA_LIMIT,
             )
@@ -268,7 +270,7 @@ class ResidualCore:
         if cfg.command_lag:
             # A first-order winch gives T_cmd − T = τ_a Ṫ: with the tension history the
             # agent can tell a slow winch from a fast one. Before the first command: 0.
-            tensions = obs[:, L.OBS_TENSION : L.OBS_TENSION + 4] / L.TENSION_SCALE
+            tensions = obs[:, O.OBS_TENSIONS : O.OBS_TENSIONS + 4] / O.TENSION_SCALE
             command = np.where(start[:, None] | np.isnan(self._command), tensions, self._command)
             aug[:, col : col + 4] = np.clip(command - tensions, -EXTRA_LIMIT, EXTRA_LIMIT)
             col += 4
@@ -394,7 +396,7 @@ class CableRobotResidualEnv(gym.Env):
       one scenario drawn per episode).
     - ``config``: :class:`ResidualConfig`, or a mapping of fields that override
       :data:`DEFAULT_CONFIG` (the task agents/configs/ppo.yaml trains).
-    - ``task``: :class:`~cable_env.params.TaskParams` or a mapping of its fields
+    - ``task``: :class:`~cable_env.sim.params.TaskParams` or a mapping of its fields
       (default :data:`DEFAULT_TASK`).
 
     ## Version history

@@ -48,8 +48,9 @@ from agents.residual_env import LEGACY_CONFIG, ResidualConfig
 from agents.smoothness import CapsConfig, install_caps
 from cable_env.bench.evaluation import rollout
 from cable_env.bench.reporting import git_sha, write_atomic
-from cable_env.params import PlantParams, TaskParams
 from cable_env.scenarios import scenario_names
+from cable_env.sim.params import PlantParams
+from cable_env.task.reward import TaskParams
 
 __all__ = ["TrainArgs", "load_config", "train"]
 

@@ -74,9 +74,9 @@ import scipy.sparse as sp
 from baselines.observer import DisturbanceObserver
 from baselines.oracle import PlantArrays, non_cable_force, read_info
 from baselines.policy import decode_batch
-from cable_env import geometry
-from cable_env.allocation import distribute_tensions
-from cable_env.params import PlantParams
+from cable_env.sim import geometry
+from cable_env.sim.allocation import distribute_tensions
+from cable_env.sim.params import PlantParams
 
 __all__ = ["MPC", "lag_coefficients"]
 

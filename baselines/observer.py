@@ -24,8 +24,8 @@ import math
 
 import numpy as np
 
-from cable_env import geometry
-from cable_env.params import PlantParams
+from cable_env.sim import geometry
+from cable_env.sim.params import PlantParams
 
 __all__ = ["DisturbanceObserver"]
 

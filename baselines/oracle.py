@@ -32,8 +32,8 @@ from typing import Any
 import numpy as np
 
 from baselines.policy import ForceController, as_gain, decode_batch, require_info
-from cable_env.allocation import distribute_tensions
-from cable_env.params import PlantParams
+from cable_env.sim.allocation import distribute_tensions
+from cable_env.sim.params import PlantParams
 
 __all__ = [
     "INFO_KEYS",

@@ -12,7 +12,7 @@ Every policy is batched over N robots and deterministic when asked:
   or state.
 - optionally ``prepare(scenario, seeds, plants)``: called by the evaluator's ``rollout``
   after the environment's reset and before the first step, with the scenario, the seeds
-  and each robot's true plant (a tuple of :class:`~cable_env.params.PlantParams`). Only
+  and each robot's true plant (a tuple of :class:`~cable_env.sim.params.PlantParams`). Only
   privileged references use it (the true plant, the wind preview); the observation-only
   policies do not define it.
 
@@ -23,7 +23,7 @@ reference asks for under measured tensions, so the disturbance is known at once.
 :class:`ForceController` is the shared machinery of the classical controllers: each
 subclass computes a desired cable force u (the force W T the cables should exert on the
 payload), optionally minus a disturbance estimate, and the closed-form tension
-distribution of :mod:`cable_env.allocation` turns u into tensions.
+distribution of :mod:`cable_env.sim.allocation` turns u into tensions.
 """
 
 from __future__ import annotations
@@ -34,9 +34,9 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from baselines.observer import DisturbanceObserver
-from cable_env.allocation import distribute_tensions
-from cable_env.observation import decode_observation
-from cable_env.params import PlantParams
+from cable_env.sim.allocation import distribute_tensions
+from cable_env.sim.params import PlantParams
+from cable_env.task.observation import decode_observation
 
 __all__ = ["DISTURBANCE_MODES", "ForceController", "Policy"]
 

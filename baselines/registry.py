@@ -9,7 +9,7 @@ from typing import Any
 from baselines.controllers import CTC, MSMC, PD, PID, SMC
 from baselines.mpc import MPC
 from baselines.oracle import Oracle
-from cable_env.params import PlantParams
+from cable_env.sim.params import PlantParams
 
 __all__ = ["POLICIES", "PRESETS", "make_policy", "policy_names", "tuned_gains"]
 

@@ -13,14 +13,6 @@ a native ``vector_entry_point``::
 
 from gymnasium.envs.registration import register, registry
 
-from cable_env import _kernel_cache
-
-# Before any compiled module is imported: key their on-disk cache to all physics sources.
-_kernel_cache.install()
-
-from cable_env.allocation import Allocation, distribute_tensions, static_tensions
-from cable_env.observation import decode_observation
-from cable_env.params import PlantParams, SensorParams, TaskParams
 from cable_env.scenarios import (
     DEFAULT_SCENARIO,
     RandomGustScenarios,
@@ -32,8 +24,12 @@ from cable_env.scenarios import (
     resolve_scenario,
     scenario_names,
 )
-from cable_env.trajectories import TRAJECTORIES, make_trajectory
-from cable_env.wind import WindSpec
+from cable_env.sim.allocation import Allocation, distribute_tensions, static_tensions
+from cable_env.sim.params import PlantParams, SensorParams
+from cable_env.sim.trajectories import TRAJECTORIES, make_trajectory
+from cable_env.sim.wind import WindSpec
+from cable_env.task.observation import decode_observation
+from cable_env.task.reward import TaskParams
 
 __version__ = "0.1.0"
 

@@ -10,28 +10,19 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from cable_env import layout as L
-from cable_env.params import PlantParams, TaskParams
 from cable_env.scenarios import DEFAULT_SCENARIO, Scenario, ScenarioLike
+from cable_env.sim import layout as L
+from cable_env.sim.params import PlantParams
 from cable_env.simulation import ScenarioPool, Simulation, info_from_row
+from cable_env.task.observation import OBS_SIZE, observation_space, observation_table
+from cable_env.task.reward import TaskParams
 
-__all__ = ["CableRobotEnv", "action_space", "observation_space"]
+__all__ = ["CableRobotEnv", "action_space"]
 
 TRAIL_LENGTH = 500  # control steps of payload path drawn by render()
-_OBS_SHAPE = (1, L.OBS_SIZE)
+_OBS_SHAPE = (1, OBS_SIZE)
 _OUT_SHAPE = (1, L.O_SIZE)
 _FLAGS = slice(L.O_REWARD, L.O_TRUNCATED + 1)  # reward, terminated, truncated
-
-
-def observation_space() -> spaces.Box:
-    high = np.empty(L.OBS_SIZE, dtype=np.float32)
-    high[L.OBS_ERR : L.OBS_ERR + 3] = L.OBS_LIM_ERR
-    high[L.OBS_ERR_RATE : L.OBS_ERR_RATE + 3] = L.OBS_LIM_RATE
-    high[L.OBS_POS : L.OBS_POS + 3] = L.OBS_LIM_POS
-    high[L.OBS_VEL : L.OBS_REF_VEL + 3] = L.OBS_LIM_RATE
-    high[L.OBS_REF_ACC : L.OBS_REF_ACC + 3] = L.OBS_LIM_ACC
-    high[L.OBS_TENSION : L.OBS_TENSION + 4] = L.OBS_LIM_TENSION
-    return spaces.Box(-high, high, dtype=np.float32)
 
 
 def action_space(action_mode: str) -> spaces.Box:
@@ -50,7 +41,7 @@ class CableRobotEnv(gym.Env):
     ramp + random, optionally Dryden or Kaimal turbulence and the IEC extreme operating
     gust) pushes it off. The plant is integrated with RK4 at 1 ms under a 10 ms control
     step; the winch tensions follow their command through a first-order lag
-    (τ_a = 0.05 s). Physics and parameters: ``DESIGN.md`` §1–3 and :mod:`cable_env.params`.
+    (τ_a = 0.05 s). Physics and parameters: ``DESIGN.md`` §1–3 and :mod:`cable_env.sim.params`.
 
     ## Action space
 
@@ -60,7 +51,7 @@ class CableRobotEnv(gym.Env):
 
     ``action_mode="wrench"``: ``Box(-1, 1, (3,), float32)``, a desired cable force on the
     payload f = m_nom g e_z + s a (s = ``TaskParams.wrench_scale`` = 200 N), turned into
-    tensions inside the env by the closed-form allocator (:mod:`cable_env.allocation`)
+    tensions inside the env by the closed-form allocator (:mod:`cable_env.sim.allocation`)
     at the last measured position with the nominal plant.
 
     Actions outside [−1, 1] are clipped. A NaN or infinite action raises ``ValueError``
@@ -69,18 +60,10 @@ class CableRobotEnv(gym.Env):
     ## Observation space
 
     ``Box(-high, high, (22,), float32)``; "measured" quantities carry the scenario's
-    sensor noise (none by default). :func:`cable_env.observation.decode_observation`
+    sensor noise (none by default). :func:`cable_env.task.observation.decode_observation`
     returns the fields in SI units.
 
-    | index | quantity                              | unit  | scaling | bound (±) |
-    |-------|---------------------------------------|-------|---------|-----------|
-    | 0–2   | tracking error e = q_d − q̃            | m     | 1       | 30        |
-    | 3–5   | error rate ė = q̇_d − q̃̇                | m/s   | 1       | 50        |
-    | 6–8   | measured position q̃                   | m     | × 0.1   | 5         |
-    | 9–11  | measured velocity q̃̇                   | m/s   | 1       | 50        |
-    | 12–14 | reference velocity q̇_d                | m/s   | 1       | 50        |
-    | 15–17 | reference acceleration q̈_d            | m/s²  | 1       | 100       |
-    | 18–21 | measured applied tensions T̃_1 … T̃_4    | N     | × 0.01  | 10        |
+    {observation_table}
 
     Values are clipped into the bounds, which a payload inside the frame never reaches;
     non-finite entries (only after a numerical blow-up, which also terminates) read 0.
@@ -89,7 +72,7 @@ class CableRobotEnv(gym.Env):
 
     r = −‖q − q_d‖ / e_s − w_tv Σ_k |T_cmd,k(t) − T_cmd,k(t − dt)| / (T_max − T_min),
     minus ``failure_penalty`` on the terminating step, with e_s = 0.1 m, w_tv = 0.1 and
-    failure_penalty = 100 (:class:`~cable_env.params.TaskParams`). The error uses the
+    failure_penalty = 100 (:class:`~cable_env.task.reward.TaskParams`). The error uses the
     true position.
 
     ## Starting state
@@ -116,7 +99,7 @@ class CableRobotEnv(gym.Env):
     ``wind_speed`` (V(t), m/s), ``wrench_error`` (N), ``error_m`` (‖q − q_d‖),
     ``t`` (s), ``failure`` (code above), and, with no controller involved:
 
-    - ``reference_margin_n`` (N): the capacity margin (:mod:`cable_env.capacity`) of the
+    - ``reference_margin_n`` (N): the capacity margin (:mod:`cable_env.sim.capacity`) of the
       force a payload exactly on the reference would need now, W T = m q̈_d + m g e_z −
       F_w(V_w, q̇_d) for the true plant and the true wind at t: its distance from the
       edge of the wrench set {W(q_d) T : T_min ≤ T ≤ T_max} inside it; outside it,
@@ -141,7 +124,7 @@ class CableRobotEnv(gym.Env):
       ``cable_env.scenario_names()``.
     - ``action_mode``: ``"tension"`` or ``"wrench"``.
     - ``render_mode``: ``None``, ``"rgb_array"`` or ``"human"`` (matplotlib).
-    - ``task``: :class:`~cable_env.params.TaskParams` (reward weights, failure bound,
+    - ``task``: :class:`~cable_env.task.reward.TaskParams` (reward weights, failure bound,
       wrench scale).
 
     ``reset(seed=..., options={"q0": [x, y, z], "qd0": [...], "scenario": ...})``;
@@ -226,7 +209,7 @@ class CableRobotEnv(gym.Env):
         if q0 is not None:
             self._sim.check_start(q0, "q0")
         self._sim.rngs[0] = self.np_random
-        obs = np.empty((1, L.OBS_SIZE), dtype=np.float32)
+        obs = np.empty((1, OBS_SIZE), dtype=np.float32)
         out = np.empty((1, L.O_SIZE))
         self._sim.reset_robots(np.zeros(1, dtype=np.int64), obs, out, q0, qd0)
         self._out = out
@@ -289,3 +272,9 @@ class CableRobotEnv(gym.Env):
         state = self.__dict__.copy()
         state["_renderer"] = None  # figures are not picklable; a copy draws its own
         return state
+
+
+# The observation table of the docstring is the declaration's (cable_env.task.observation).
+CableRobotEnv.__doc__ = CableRobotEnv.__doc__.replace(
+    "{observation_table}", observation_table().replace("\n", "\n    ")
+)

@@ -7,7 +7,7 @@
   exactly needs against that wind, for the true plant.
 
 A privileged controller previews the wind with the first; the audit of a scenario
-(:mod:`cable_env.bench.audit`) combines both with :mod:`cable_env.capacity`.
+(:mod:`cable_env.bench.audit`) combines both with :mod:`cable_env.sim.capacity`.
 """
 
 from __future__ import annotations
@@ -18,9 +18,10 @@ from pathlib import Path
 import numpy as np
 from gymnasium.utils import seeding
 
-from cable_env import layout as L
 from cable_env.scenarios import Scenario, ScenarioLike
+from cable_env.sim import layout as L
 from cable_env.simulation import ScenarioPool, Simulation
+from cable_env.task import observation as O
 
 __all__ = ["reference_wrench", "wind_series"]
 
@@ -67,7 +68,7 @@ def wind_series(
     sim = Simulation(n, ScenarioPool(scenario), "tension")
     for i, s in enumerate(seeds):
         sim.rngs[i], _ = seeding.np_random(s)
-    obs = np.empty((n, L.OBS_SIZE), dtype=np.float32)
+    obs = np.empty((n, O.OBS_SIZE), dtype=np.float32)
     out = np.empty((n, L.O_SIZE))
     sim.reset_robots(np.arange(n, dtype=np.int64), obs, out)
     scenarios = tuple(enc.scenario for enc in sim.encoded)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from cable_env import layout as L
-from cable_env.params import PlantParams
+from cable_env.sim import layout as L
+from cable_env.sim.params import PlantParams
 
 __all__ = ["Renderer"]
 

@@ -43,14 +43,14 @@ from typing import Any
 
 import numpy as np
 
-from cable_env.params import PlantParams, SensorParams
-from cable_env.trajectories import TRAJECTORIES, Circle, Trajectory, make_trajectory
-from cable_env.wind import (
+from cable_env.sim.params import PlantParams, SensorParams
+from cable_env.sim.trajectories import TRAJECTORIES, Circle, Trajectory, make_trajectory
+from cable_env.sim.turbulence import Turbulence
+from cable_env.sim.wind import (
     ExtremeOperatingGust,
     Gust,
     Ramp,
     RandomWind,
-    Turbulence,
     WindSpec,
 )
 

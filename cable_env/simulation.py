@@ -23,14 +23,15 @@ from pathlib import Path
 
 import numpy as np
 
-from cable_env import layout as L
-from cable_env.allocation import PARALLEL_MIN_BATCH
-from cable_env.dynamics import lane_block_size
-from cable_env.kernel import reset_robots, step_parallel, step_serial
-from cable_env.params import PlantParams, TaskParams, plant_row
 from cable_env.scenarios import DEFAULT_SCENARIO, ScenarioError, ScenarioLike, resolve_scenario
 from cable_env.scenarios import Scenario as _Scenario
-from cable_env.wind import kaimal_amplitudes, kaimal_series
+from cable_env.sim import layout as L
+from cable_env.sim.allocation import PARALLEL_MIN_BATCH
+from cable_env.sim.dynamics import lane_block_size
+from cable_env.sim.params import PlantParams, plant_row
+from cable_env.sim.turbulence import kaimal_amplitudes, kaimal_series
+from cable_env.task.reward import TaskParams
+from cable_env.task.step import reset, step_parallel, step_serial
 
 __all__ = ["ACTION_MODES", "EncodedScenario", "ScenarioPool", "Simulation"]
 
@@ -209,17 +210,14 @@ class Simulation:
     def set_pool(self, pool: ScenarioPool) -> None:
         self.pool = pool
         self.nominal = pool.nominal
-        sh, t = np.zeros(L.SHARED_SIZE), self.task
-        sh[L.K_DT] = pool.dt
-        sh[L.K_SUBSTEPS] = pool.substeps
-        sh[L.K_MODE] = L.MODE_TENSION if self.action_mode == "tension" else L.MODE_WRENCH
-        sh[L.K_ERROR_SCALE] = t.error_scale
-        sh[L.K_TV_WEIGHT] = t.tv_weight
-        sh[L.K_FAILURE_PENALTY] = t.failure_penalty
-        sh[L.K_MAX_ERROR] = t.max_error
-        sh[L.K_WRENCH_SCALE] = t.wrench_scale
-        sh[L.SHARED_NOMINAL :] = plant_row(pool.nominal)
-        self.shared[:] = sh
+        settings = L.SETTINGS.pack(
+            dt=pool.dt,
+            substeps=pool.substeps,
+            mode=L.MODE_TENSION if self.action_mode == "tension" else L.MODE_WRENCH,
+            wrench_scale=self.task.wrench_scale,
+        )
+        self.shared[:] = L.SHARED.pack(settings=settings, nominal=plant_row(pool.nominal))
+        self.task_row = self.task.row()
         n_blocks = -(-self.n // L.LANES)
         self.blocks = np.zeros((n_blocks, lane_block_size(pool.substeps)))
         # Noise blocks only for pools that draw noise; otherwise one row of zeros that the
@@ -284,12 +282,12 @@ class Simulation:
             s[L.S_QD : L.S_QD + 3] = enc.qd0 if qd0 is None else qd0[j]
             self.noise[i] = 0.0
             self._refill(i, 0)
-        reset_robots(np.asarray(idx, dtype=np.int64), self.rows, self.noise, obs, out)
+        reset(np.asarray(idx, dtype=np.int64), self.rows, self.noise, obs, out)
 
     # --------------------------------------------------------------------------- step
     def step(self, action: np.ndarray, obs: np.ndarray, out: np.ndarray) -> None:
         """Advance every active robot one control step (``action`` is (N, action_dim))."""
-        need = self._step(self.rows, self.noise, action, obs, out, self.blocks)
+        need = self._step(self.rows, self.noise, action, obs, out, self.blocks, self.task_row)
         if need < 0:
             raise ValueError("action contains NaN or inf; actions must be finite")
         if need and self.noisy:
@@ -308,88 +306,34 @@ class Simulation:
             )
 
 
-# info key -> (first column, width); width 0 is a scalar, cast by INFO_SCALAR_TYPES.
-INFO_COLUMNS = {
-    "q": (L.O_Q, 3),
-    "qd": (L.O_QD, 3),
-    "q_ref": (L.O_QREF, 3),
-    "qd_ref": (L.O_QDREF, 3),
-    "tensions": (L.O_T, 4),
-    "tensions_cmd": (L.O_TCMD, 4),
-    "wind_velocity": (L.O_WINDV, 3),
-    "wind_force": (L.O_WINDF, 3),
-    "wind_speed": (L.O_WINDSPEED, 0),
-    "feasible": (L.O_FEASIBLE, 0),
-    "wrench_error": (L.O_WRENCH_ERR, 0),
-    "error_m": (L.O_ERROR, 0),
-    "t": (L.O_TIME, 0),
-    "reference_margin_n": (L.O_MARGIN, 0),
-    "saturated": (L.O_SATURATED, 0),
-    "failure": (L.O_FAILURE, 0),
-}
-INFO_SCALAR_TYPES = {"feasible": bool, "saturated": bool, "failure": int}
-_ARRAYS = [(k, c, c + w) for k, (c, w) in INFO_COLUMNS.items() if w]
-_SCALARS = [(k, c, INFO_SCALAR_TYPES.get(k, float)) for k, (c, w) in INFO_COLUMNS.items() if not w]
-
-
-def _cols(key: str) -> slice:
-    first, width = INFO_COLUMNS[key]
-    return slice(first, first + width)
-
-
-_Q, _QD, _QREF, _QDREF = _cols("q"), _cols("qd"), _cols("q_ref"), _cols("qd_ref")
-_T, _TCMD, _WV, _WF = (
-    _cols("tensions"),
-    _cols("tensions_cmd"),
-    _cols("wind_velocity"),
-    _cols("wind_force"),
+# The info dict, derived from the output row's declaration: every field with an info key.
+_INFO = [(f.info, L.OUTPUT.slice(f.name), f.kind) for f in L.OUTPUT.fields if f.info]
+INFO_KEYS = tuple(key for key, _, _ in _INFO)
+_ARRAYS = tuple((key, cols) for key, cols, kind in _INFO if cols.stop - cols.start > 1)
+_SCALARS = tuple(
+    (key, cols.start, kind) for key, cols, kind in _INFO if cols.stop - cols.start == 1
 )
-_SCALAR_SLICE = slice(L.O_WINDSPEED, L.O_SATURATED + 1)
+_SCALAR_COLUMNS = np.array([c for _, c, _ in _SCALARS])
+_SCALAR_KEYS = tuple(key for key, _, _ in _SCALARS)
+_BOOLS = tuple(key for key, _, kind in _SCALARS if kind is bool)
+_INTS = tuple(key for key, _, kind in _SCALARS if kind is int)
 
 
-def info_from_row(
-    o: np.ndarray,
-    _q=_Q,
-    _qd=_QD,
-    _q_ref=_QREF,
-    _qd_ref=_QDREF,
-    _t=_T,
-    _t_cmd=_TCMD,
-    _wv=_WV,
-    _wf=_WF,
-    _scalars=_SCALAR_SLICE,
-    _failure=L.O_FAILURE,
-) -> dict:
-    """The info dict of one robot: views into its fresh output row ``o``, and scalars.
-
-    Spelled out, with its slices bound as defaults, because it runs at every step of the
-    single env; ``tests/test_env.py`` checks it against :func:`info_from_rows`.
-    """
-    wind_speed, feasible, error, wrench_error, t, margin, saturated = o[_scalars].tolist()
-    return {
-        "q": o[_q],
-        "qd": o[_qd],
-        "q_ref": o[_q_ref],
-        "qd_ref": o[_qd_ref],
-        "tensions": o[_t],
-        "tensions_cmd": o[_t_cmd],
-        "wind_velocity": o[_wv],
-        "wind_force": o[_wf],
-        "wind_speed": wind_speed,
-        "feasible": feasible > 0.5,
-        "wrench_error": wrench_error,
-        "error_m": error,
-        "t": t,
-        "reference_margin_n": margin,
-        "saturated": saturated > 0.5,
-        "failure": int(o[_failure]),
-    }
+def info_from_row(o: np.ndarray) -> dict:
+    """The info dict of one robot: views into its fresh output row ``o``, and scalars."""
+    info = {key: o[cols] for key, cols in _ARRAYS}
+    info.update(zip(_SCALAR_KEYS, o[_SCALAR_COLUMNS].tolist(), strict=True))
+    for key in _BOOLS:
+        info[key] = info[key] > 0.5
+    for key in _INTS:
+        info[key] = int(info[key])
+    return info
 
 
 def info_from_rows(o: np.ndarray) -> dict:
     """The batched info dict of an output array: arrays with a leading robot axis."""
-    info = {k: o[:, a:b] for k, a, b in _ARRAYS}
-    for k, c, cast in _SCALARS:
+    info = {key: o[:, cols] for key, cols in _ARRAYS}
+    for key, c, kind in _SCALARS:
         col = o[:, c]
-        info[k] = col > 0.5 if cast is bool else (col.astype(np.int64) if cast is int else col)
+        info[key] = col > 0.5 if kind is bool else (col.astype(np.int64) if kind is int else col)
     return info

@@ -10,11 +10,13 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from cable_env import layout as L
-from cable_env.env import action_space, observation_space
-from cable_env.params import PlantParams, TaskParams
+from cable_env.env import action_space
 from cable_env.scenarios import DEFAULT_SCENARIO, Scenario, ScenarioLike
+from cable_env.sim import layout as L
+from cable_env.sim.params import PlantParams
 from cable_env.simulation import ScenarioPool, Simulation, info_from_rows
+from cable_env.task.observation import OBS_SIZE, observation_space
+from cable_env.task.reward import TaskParams
 
 __all__ = ["CableRobotVectorEnv"]
 
@@ -76,7 +78,7 @@ class CableRobotVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self._action_shape = (self.num_envs, self.single_action_space.shape[0])
-        self._obs = np.zeros((self.num_envs, L.OBS_SIZE), dtype=np.float32)
+        self._obs = np.zeros((self.num_envs, OBS_SIZE), dtype=np.float32)
         self._out = np.zeros((self.num_envs, L.O_SIZE))
         self._done = np.zeros(self.num_envs, dtype=bool)
         self._renderer = None
@@ -173,7 +175,7 @@ class CableRobotVectorEnv(VectorEnv):
             raise ValueError(f"actions must have shape {self._action_shape}, got {a.shape}")
         if not np.isfinite(a).all():
             raise ValueError("action contains NaN or inf; actions must be finite")
-        obs = np.empty((self.num_envs, L.OBS_SIZE), dtype=np.float32)
+        obs = np.empty((self.num_envs, OBS_SIZE), dtype=np.float32)
         out = np.empty((self.num_envs, L.O_SIZE))
         sim = self._sim
         restarting = None

@@ -22,7 +22,7 @@ import numpy as np
 from scipy.linalg import solve_continuous_are
 
 from baselines.policy import ForceController
-from cable_env.params import PlantParams
+from cable_env.sim.params import PlantParams
 
 
 def lqr_gains(mass: float, e_max: float, v_max: float, u_max: float) -> tuple[float, float]:

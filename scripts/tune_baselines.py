@@ -51,8 +51,8 @@ import numpy as np
 from baselines import make_policy, policy_names
 from cable_env.bench.evaluation import rollout
 from cable_env.bench.files import write_atomic
-from cable_env.params import PlantParams
 from cable_env.scenarios import resolve_scenario, scenario_names
+from cable_env.sim.params import PlantParams
 
 OUT = Path(__file__).resolve().parent.parent / "baselines" / "tuned_gains.json"
 TUNING_SEEDS = (1000, 1001)  # disjoint from the evaluation seeds 0–4

@@ -21,7 +21,7 @@ from agents.residual import (
 from agents.training import TrainArgs, load_config, train
 from baselines import make_policy
 from cable_env.bench.evaluation import rollout
-from cable_env.params import PlantParams
+from cable_env.sim.params import PlantParams
 
 ROOT = Path(__file__).resolve().parent.parent
 P = PlantParams()

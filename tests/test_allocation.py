@@ -8,9 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog, lsq_linear
 
-from cable_env import geometry
-from cable_env.allocation import distribute_tensions
-from cable_env.params import PlantParams
+from cable_env.sim import geometry
+from cable_env.sim.allocation import distribute_tensions
+from cable_env.sim.params import PlantParams
 
 P = PlantParams()
 

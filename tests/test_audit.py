@@ -15,7 +15,6 @@ import pytest
 
 import cable_env
 from cable_env import ScenarioError
-from cable_env.allocation import distribute_tensions
 from cable_env.bench.audit import (
     REACH_OFFSET_M,
     TRACKS,
@@ -25,9 +24,10 @@ from cable_env.bench.audit import (
     format_audit_table,
 )
 from cable_env.bench.cli import build_parser, run_evaluate
-from cable_env.observation import decode_observation
 from cable_env.preview import wind_series
 from cable_env.scenarios import Scenario
+from cable_env.sim.allocation import distribute_tensions
+from cable_env.task.observation import decode_observation
 
 ROOT = Path(__file__).resolve().parent.parent
 KP, KD = 25.0, 10.0  # 1/s², 1/s: a critically damped 5 rad/s loop
@@ -123,8 +123,8 @@ def test_rollouts_cover_both_signs_and_saturation_is_separate():
 def test_reset_reports_the_margin_at_t0():
     rec = _rollout("paper", 0)
     winds, drawn = wind_series("paper", [0])
-    from cable_env.capacity import capacity_margin
     from cable_env.preview import reference_wrench
+    from cable_env.sim.capacity import capacity_margin
 
     q, f = reference_wrench(drawn[0], np.zeros(1), winds[0, :1])
     assert rec["reset_margin"] == pytest.approx(capacity_margin(q, f, drawn[0].plant)[0])

@@ -14,11 +14,11 @@ from baselines import DisturbanceObserver, make_policy, policy_names, tuned_gain
 from baselines.oracle import invert_lag
 from baselines.registry import PAPER_GAINS
 from cable_env.bench.evaluation import rollout
-from cable_env.params import PlantParams
 from cable_env.scenarios import Scenario, get_scenario, scenario_names
-from cable_env.trajectories import Hover
+from cable_env.sim.params import PlantParams
+from cable_env.sim.trajectories import Hover
+from cable_env.sim.wind import WindSpec
 from cable_env.vector_env import CableRobotVectorEnv
-from cable_env.wind import WindSpec
 
 P = PlantParams()
 DT = 0.01
@@ -28,7 +28,7 @@ def held_still(observer, disturbance_at, steps):
     """Feed the observer a payload at rest whose cables balance gravity minus d(t)."""
     q = np.array([[10.0, 6.0, 5.0]])
     v = np.zeros((1, 3))
-    w = cable_env.geometry.structure_matrix(q, P)[0]
+    w = cable_env.sim.geometry.structure_matrix(q, P)[0]
     observer.reset(1)
     observer.restart(np.array([True]), v)
     estimates = []
@@ -67,7 +67,7 @@ def test_observer_is_unbiased_on_an_accelerating_payload():
     """No disturbance, constant acceleration: d̂ must settle at zero, not at a share of m a."""
     obs = DisturbanceObserver(P, DT, bandwidth=15.0)
     q = np.array([[10.0, 6.0, 5.0]])
-    w = cable_env.geometry.structure_matrix(q, P)[0]
+    w = cable_env.sim.geometry.structure_matrix(q, P)[0]
     acc = np.array([0.75, -0.5, 0.2])
     tau = P.mass * acc + np.array([0.0, 0.0, P.weight])  # m q̈ = τ − G exactly: d = 0
     tensions = np.linalg.lstsq(w, tau, rcond=None)[0][None]
@@ -252,7 +252,7 @@ def test_observer_step_response_from_a_nonzero_start_is_the_first_order_lag():
     obs = DisturbanceObserver(P, DT, bandwidth=c)
     d0, d1 = np.array([4.0, -2.0, 1.0]), np.array([-3.0, 5.0, 2.0])
     q, v = np.array([[10.0, 6.0, 5.0]]), np.zeros((1, 3))
-    w = cable_env.geometry.structure_matrix(q, P)[0]
+    w = cable_env.sim.geometry.structure_matrix(q, P)[0]
     obs.reset(1)
     obs.restart(np.array([True]), v, d0[None])
     est = []
@@ -277,7 +277,7 @@ def test_observer_starts_at_the_wind_force_and_the_start_has_no_transient(name):
     # Tolerance: the observation is float32 (tensions to ~1e-6 N), nothing else.
     np.testing.assert_allclose(policy.last_estimate[0], wind, atol=1e-4)
     # The first force is what holds the payload where it is: W(q₀) T₀.
-    w0 = cable_env.geometry.structure_matrix(info["q"], P)[0]
+    w0 = cable_env.sim.geometry.structure_matrix(info["q"], P)[0]
     np.testing.assert_allclose(policy.last_force[0], w0 @ info["tensions"][0], atol=1e-4)
     # ... so the payload stays put; started from d̂ = 0 it would be blown off by mm.
     result = rollout(make_policy(name, params=spec.nominal, dt=DT), spec, [0])

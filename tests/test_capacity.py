@@ -8,10 +8,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog, lsq_linear
 
-from cable_env import geometry
-from cable_env import layout as L
-from cable_env.capacity import capacity_margin, capacity_margin_one, facet_normals
-from cable_env.params import PlantParams, plant_row
+from cable_env.sim import geometry
+from cable_env.sim import layout as L
+from cable_env.sim.capacity import capacity_margin, capacity_margin_one, facet_normals
+from cable_env.sim.params import PlantParams, plant_row
 
 P = PlantParams()
 

@@ -24,7 +24,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from baselines.controllers import CTC, MSMC, PD, PID, SMC
-from cable_env.params import PlantParams
+from cable_env.sim.params import PlantParams
 
 # A plant unlike the default one in every term the laws read.
 P = PlantParams(mass=7.5, gravity=9.81, air_density=1.2, drag_coefficient=1.1, area=0.8, dt=0.02)

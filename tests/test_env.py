@@ -12,8 +12,8 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import cable_env
-from cable_env import geometry
-from cable_env import layout as L
+from cable_env.sim import geometry
+from cable_env.sim import layout as L
 
 HOLD = np.full(4, -0.78, dtype=np.float32)  # ≈ the static tensions at mid height
 
@@ -150,13 +150,13 @@ def test_reward_formula():
 
 
 def test_single_info_matches_the_batched_layout():
-    from cable_env.simulation import INFO_COLUMNS, info_from_row, info_from_rows
+    from cable_env.simulation import INFO_KEYS, info_from_row, info_from_rows
 
     env = gym.make("CableRobot-v0", scenario="paper", action_mode="wrench").unwrapped
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.array([0.1, 2.0, 0.0], dtype=np.float32))  # infeasible
     row = env._out[0]
-    assert set(info) == set(INFO_COLUMNS)
+    assert set(info) == set(INFO_KEYS)
     batched = info_from_rows(row[None])
     for key, value in info_from_row(row).items():
         np.testing.assert_array_equal(np.asarray(value), batched[key][0], err_msg=key)
@@ -229,9 +229,9 @@ def test_the_start_tensions_give_the_reference_acceleration_with_damping_and_ext
     from dataclasses import replace
 
     from cable_env.scenarios import get_scenario
-    from cable_env.trajectories import Circle
+    from cable_env.sim.trajectories import Circle
+    from cable_env.sim.wind import WindSpec
     from cable_env.vector_env import CableRobotVectorEnv
-    from cable_env.wind import WindSpec
 
     base = get_scenario("calm")
     plant = replace(base.plant, damping=8.0, extra_force=(3.0, -2.0, 4.0))

@@ -22,7 +22,7 @@ import pytest
 
 import cable_env  # also registers CableRobot-v0
 from cable_env.bench.evaluation import evaluate, rollout
-from cable_env.params import PlantParams
+from cable_env.sim.params import PlantParams
 
 ROOT = Path(__file__).resolve().parent.parent
 P = PlantParams()

@@ -1,12 +1,13 @@
 """The on-disk kernel cache never runs stale physics.
 
-numba keys a cached function to the file that defines it, while the step kernel in
-``kernel.py`` inlines callees from ``dynamics.py``: without the package-wide stamp of
-``cable_env/_kernel_cache.py`` an edit to ``dynamics.py`` alone would leave the old
-machine code in force. Here a copy of the package compiles and caches in a temp dir
-(in-tree cache, no ``NUMBA_CACHE_DIR``), is rerun unedited (it must load from the cache),
-then has its gravity term changed in ``dynamics.py`` and is rerun (it must recompile and
-show the new physics).
+numba keys a cached function to the file that defines it, while the env's compiled step
+(``task/step.py``) inlines the kernel and its callees from ``sim/dynamics.py``: without
+the stamp of ``cable_env/sim/kernel_cache.py`` (a digest of the ``sim`` folder) an edit
+to ``dynamics.py`` alone would leave the old machine code in force. Here a copy of the
+package compiles and caches in a temp dir (in-tree cache, no ``NUMBA_CACHE_DIR``), is
+rerun unedited (it must load from the cache), has a docstring of ``env.py`` (outside the
+digest) edited and is rerun (it must still load), then has its gravity term changed in
+``dynamics.py`` and is rerun (it must recompile and show the new physics).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ import cable_env
 PROBE = """
 import json, numpy as np, gymnasium as gym
 import cable_env
-from cable_env import kernel
+from cable_env.task import step
 env = gym.make("CableRobot-v0", scenario="calm")
 _, info = env.reset(seed=0)
 p = env.unwrapped.params
@@ -36,7 +37,7 @@ z0 = float(info["q"][2])
 hold = (2 * (info["tensions_cmd"] - p.tension_min) / (p.tension_max - p.tension_min) - 1)
 for _ in range(20):
     _, _, _, _, info = env.step(hold.astype(np.float32))
-stats = kernel.step_serial.stats
+stats = step.step_serial.stats
 print(json.dumps({
     "package": cable_env.__file__,
     "dz": float(info["q"][2]) - z0,
@@ -70,7 +71,7 @@ def test_an_edit_to_an_inlined_callee_recompiles_and_an_unedited_rerun_loads(tmp
     source = Path(cable_env.__file__).resolve().parent
     copy = tmp_path / "cable_env"
     shutil.copytree(source, copy, ignore=shutil.ignore_patterns("__pycache__"))
-    dynamics = copy / "dynamics.py"
+    dynamics = copy / "sim" / "dynamics.py"
     text = dynamics.read_text(encoding="utf-8")
     assert text.count(GRAVITY_LINE) == 1, "the gravity term of dynamics.accel moved"
 
@@ -83,6 +84,12 @@ def test_an_edit_to_an_inlined_callee_recompiles_and_an_unedited_rerun_loads(tmp
     again = probe(tmp_path)
     assert again["hits"] >= 1 and again["misses"] == 0  # loaded, not recompiled
     assert again["dz"] == first["dz"]
+
+    env_file = copy / "env.py"
+    env_text = env_file.read_text(encoding="utf-8")
+    env_file.write_text(env_text.replace('"""', '"""Edited. ', 1), encoding="utf-8")
+    docs = probe(tmp_path)
+    assert docs["hits"] >= 1 and docs["misses"] == 0  # outside sim/: nothing recompiles
 
     dynamics.write_text(text.replace(GRAVITY_LINE, DOUBLE_GRAVITY), encoding="utf-8")
     edited = probe(tmp_path)

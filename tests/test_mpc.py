@@ -13,10 +13,10 @@ import cable_env
 from baselines import make_policy
 from baselines.mpc import MPC, NU, NX, lag_coefficients
 from cable_env.bench.evaluation import rollout
-from cable_env.params import PlantParams
 from cable_env.scenarios import Scenario, get_scenario
-from cable_env.trajectories import Hover
-from cable_env.wind import WindSpec
+from cable_env.sim.params import PlantParams
+from cable_env.sim.trajectories import Hover
+from cable_env.sim.wind import WindSpec
 
 P = PlantParams()
 DT = P.dt
@@ -37,7 +37,7 @@ def calm(trajectory=None, duration=4.0, offset=(0.0, 0.0, 0.0)) -> Scenario:
 @pytest.mark.parametrize("tau", [0.0, 0.05, 0.2])
 def test_one_step_model_matches_an_exact_integration(tau):
     """The QP's step (q, q̇, T, u) → (q⁺, q̇⁺, T⁺) equals solve_ivp of the same ODE."""
-    m, w = 5.0, cable_env.geometry.structure_matrix(np.array([[9.0, 5.0, 4.0]]), P)[0]
+    m, w = 5.0, cable_env.sim.geometry.structure_matrix(np.array([[9.0, 5.0, 4.0]]), P)[0]
     f = np.array([3.0, -1.0, -m * P.gravity])  # constant non-cable force
     q0, v0 = np.array([9.0, 5.0, 4.0]), np.array([0.3, -0.2, 0.1])
     t0, u = np.array([20.0, 35.0, 28.0, 40.0]), np.array([60.0, 10.0, 30.0, 25.0])

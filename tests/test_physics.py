@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from cable_env import dynamics, geometry
-from cable_env.allocation import static_tensions
-from cable_env.params import PlantParams
+from cable_env.sim import dynamics, geometry
+from cable_env.sim.allocation import static_tensions
+from cable_env.sim.params import PlantParams
 
 P = PlantParams()
 
@@ -114,7 +114,7 @@ def test_env_with_paper_wind_matches_solve_ivp():
     env = gym.make("CableRobot-v0", scenario="paper")
     env.reset(seed=3)
     sim = env.unwrapped._sim
-    from cable_env import layout as L
+    from cable_env.sim import layout as L
 
     amp, phase = sim.wind[0, L.W_RAND_AMP], sim.wind[0, L.W_RAND_PHASE]
 
@@ -244,7 +244,7 @@ def test_wind_samples_of_the_wrong_length_are_named():
 def test_a_batch_wider_than_the_lanes_integrates_each_robot_alone_and_exactly(substeps):
     """Robots in different lanes and lane blocks do not see each other's state, and an odd
     or even number of RK4 substeps ends on the same state as solve_ivp."""
-    from cable_env import layout
+    from cable_env.sim import layout
 
     params = PlantParams(substeps=substeps, actuator_tau=0.05)
     n = layout.LANES + 5

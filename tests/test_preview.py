@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from cable_env.params import PlantParams
 from cable_env.preview import reference_wrench, wind_series
 from cable_env.scenarios import Scenario
-from cable_env.trajectories import Circle, Hover
-from cable_env.wind import Gust, WindSpec
+from cable_env.sim.params import PlantParams
+from cable_env.sim.trajectories import Circle, Hover
+from cable_env.sim.wind import Gust, WindSpec
 
 
 def test_steady_wind_is_constant_along_its_heading():

@@ -39,9 +39,10 @@ from agents.residual_env import (
     residual_action_space,
 )
 from baselines import make_policy
-from cable_env.env import observation_space
-from cable_env.params import PlantParams, TaskParams
 from cable_env.scenarios import get_scenario, scenario_names
+from cable_env.sim.params import PlantParams
+from cable_env.task.observation import observation_space
+from cable_env.task.reward import TaskParams
 from cable_env.vector_env import CableRobotVectorEnv
 
 P = PlantParams()

@@ -22,8 +22,8 @@ from agents.residual_env import (
     ResidualConfig,
 )
 from baselines import make_policy
-from cable_env.params import TaskParams
 from cable_env.scenarios import get_scenario
+from cable_env.task.reward import TaskParams
 from cable_env.vector_env import CableRobotVectorEnv
 
 SHAPED = ResidualConfig(

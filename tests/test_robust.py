@@ -523,7 +523,7 @@ def _rewrite_entry(src: Path, dst: Path, entry: str, content: bytes) -> Path:
 
 def _load(path: Path):
     from agents.residual import load_residual_policy
-    from cable_env.params import PlantParams
+    from cable_env.sim.params import PlantParams
 
     return load_residual_policy(path, PlantParams(), 0.01)
 

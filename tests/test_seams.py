@@ -20,10 +20,10 @@ import cable_env  # noqa: F401  (registers CableRobot-v0)
 from baselines import make_policy
 from baselines.controllers import MSMC
 from baselines.observer import DisturbanceObserver
-from cable_env import dynamics, geometry
-from cable_env.allocation import static_tensions
-from cable_env.params import PlantParams
 from cable_env.scenarios import RandomGustScenarios
+from cable_env.sim import dynamics, geometry
+from cable_env.sim.allocation import static_tensions
+from cable_env.sim.params import PlantParams
 
 P = PlantParams()
 A_FRAME, B_FRAME, H_PULLEY = 20.0, 12.0, 10.0  # m, DESIGN.md §1

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cable_env.trajectories import TRAJECTORIES, PointToPoint, make_trajectory
+from cable_env.sim.trajectories import TRAJECTORIES, PointToPoint, make_trajectory
 
 
 @pytest.mark.parametrize("name", sorted(TRAJECTORIES))

@@ -16,16 +16,15 @@ from gymnasium.utils import seeding
 from scipy import linalg, signal
 
 import cable_env
-from cable_env import layout as L
 from cable_env.scenarios import RandomGustScenarios, ScenarioError, scenario_from_dict
-from cable_env.wind import (
+from cable_env.sim import layout as L
+from cable_env.sim.turbulence import Turbulence, dryden_filter
+from cable_env.sim.wind import (
     ExtremeOperatingGust,
     Gust,
     Ramp,
     RandomWind,
-    Turbulence,
     WindSpec,
-    dryden_filter,
     simulate_turbulence,
 )
 
@@ -567,7 +566,7 @@ def test_wind_samples_of_a_step_equal_the_wind_at_each_sample_time():
     """The kernel's fast per-step sampling (windows, rotations, interpolated turbulence)
     against the pointwise wind, for steps that start before, inside and after each
     component's window, including gust and ramp starts that fall inside a step."""
-    from cable_env.wind import fill_wind_samples, wind_velocity_one
+    from cable_env.sim.wind import fill_wind_samples, wind_velocity_one
 
     spec = WindSpec(
         base=5.0,

@@ -3,7 +3,7 @@ algo: sac
 n_envs: 16               # robots stepped together by the native vector env
 residual_scale: 20.0     # N per unit action
 initial_log_std: -1.5    # exploration std of the untrained policy, about 0.22 (SB3: about 1)
-task:                    # reward of the training env (cable_env.params.TaskParams)
+task:                    # reward of the training env (cable_env.sim.params.TaskParams)
   error_scale: 0.01      # reward -|e| / 1 cm
   tv_weight: 0.1         # weight of the tension total variation
   failure_penalty: 100.0

@@ -7,7 +7,7 @@ seed) acts on a payload that follows the reference exactly; the cable force it n
     f(t) = m q̈_d + m g e_z − F_w(V_w, q̇_d) + c q̇_d − F_ext        (true plant:
     damping c and extra force F_ext, zero unless the scenario's plant sets them),
 
-is compared with what the cables can produce at q_d(t) (:mod:`cable_env.capacity`). A
+is compared with what the cables can produce at q_d(t) (:mod:`cable_env.sim.capacity`). A
 negative capacity margin at some step means no bounded tensions hold the payload on the
 reference there: nobody can track that scenario, whatever the controller.
 
@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from cable_env.capacity import capacity_margin
 from cable_env.preview import reference_wrench, wind_series
 from cable_env.scenarios import ScenarioLike, resolve_scenario
+from cable_env.sim.capacity import capacity_margin
 
 __all__ = [
     "REACH_OFFSET_M",

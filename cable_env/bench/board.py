@@ -204,7 +204,7 @@ def _builtin_privileged(make_policy: cli.PolicyFactory, name: str) -> bool:
     A policy that cannot be built without a trained model (``residual``) is a learned
     residual on an observation-only law: not privileged.
     """
-    from cable_env.params import PlantParams
+    from cable_env.sim.params import PlantParams
 
     plant = PlantParams()
     try:

@@ -29,9 +29,9 @@ from typing import Any
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
-from cable_env import geometry
 from cable_env.bench.metrics import EpisodeTrace, aggregate, check_finite, episode_metrics
 from cable_env.scenarios import ScenarioLike, resolve_scenario
+from cable_env.sim import geometry
 from cable_env.vector_env import CableRobotVectorEnv
 
 __all__ = ["DEFAULT_SEEDS", "Rollout", "evaluate", "rollout", "scenario_hash", "score_episodes"]

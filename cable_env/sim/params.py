@@ -1,8 +1,8 @@
-"""Parameters of the plant, the sensors and the task, as frozen dataclasses in SI units.
+"""Parameters of the plant and the sensors, as frozen dataclasses in SI units.
 
 Every default is the value of ``DESIGN.md`` §1 and carries its source in the field comment.
 The compiled kernels do not read these objects: :func:`plant_row` flattens a
-:class:`PlantParams` into the float row laid out in :mod:`cable_env.layout`.
+:class:`PlantParams` into the float row laid out in :mod:`cable_env.sim.layout`.
 """
 
 from __future__ import annotations
@@ -12,14 +12,10 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from cable_env import layout as L
+from cable_env.sim import layout as L
+from cable_env.sim.checks import require
 
-__all__ = ["PlantParams", "SensorParams", "TaskParams", "plant_row"]
-
-
-def _require(condition: bool, owner: str, field: str, message: str) -> None:
-    if not condition:
-        raise ValueError(f"{owner}.{field}: {message}")
+__all__ = ["PlantParams", "SensorParams", "plant_row"]
 
 
 @dataclass(frozen=True)
@@ -51,7 +47,7 @@ class PlantParams:
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name == "extra_force":
-                _require(
+                require(
                     len(value) == 3 and all(math.isfinite(float(v)) for v in value),
                     owner,
                     f.name,
@@ -59,14 +55,14 @@ class PlantParams:
                 )
                 object.__setattr__(self, f.name, tuple(float(v) for v in value))
             elif f.name == "substeps":
-                _require(
+                require(
                     isinstance(value, int) and not isinstance(value, bool) and value >= 1,
                     owner,
                     f.name,
                     f"must be a positive integer, got {value!r}",
                 )
             else:
-                _require(
+                require(
                     isinstance(value, (int, float))
                     and not isinstance(value, bool)
                     and math.isfinite(value),
@@ -76,12 +72,12 @@ class PlantParams:
                 )
                 object.__setattr__(self, f.name, float(value))
         for name in ("frame_length", "frame_width", "pulley_height", "mass", "dt"):
-            _require(getattr(self, name) > 0, owner, name, "must be positive")
+            require(getattr(self, name) > 0, owner, name, "must be positive")
         for name in ("gravity", "air_density", "drag_coefficient", "area", "damping"):
-            _require(getattr(self, name) >= 0, owner, name, "must be non-negative")
-        _require(self.actuator_tau >= 0, owner, "actuator_tau", "must be non-negative")
-        _require(self.tension_min > 0, owner, "tension_min", "must be positive (cables only pull)")
-        _require(
+            require(getattr(self, name) >= 0, owner, name, "must be non-negative")
+        require(self.actuator_tau >= 0, owner, "actuator_tau", "must be non-negative")
+        require(self.tension_min > 0, owner, "tension_min", "must be positive (cables only pull)")
+        require(
             self.tension_max > self.tension_min,
             owner,
             "tension_max",
@@ -121,7 +117,7 @@ class SensorParams:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            _require(
+            require(
                 isinstance(value, (int, float))
                 and not isinstance(value, bool)
                 and math.isfinite(value)
@@ -137,46 +133,22 @@ class SensorParams:
         return self.position_std > 0 or self.velocity_std > 0 or self.tension_std > 0
 
 
-@dataclass(frozen=True)
-class TaskParams:
-    """Reward weights, the failure bound and the wrench-mode scale of the environment."""
-
-    error_scale: float = 0.1  # m; reward term −‖e‖ / error_scale
-    tv_weight: float = 0.1  # reward weight of Σ_k |ΔT_cmd,k| / (T_max − T_min)
-    failure_penalty: float = 100.0  # subtracted once on termination
-    max_error: float = 2.0  # m; ‖q − q_d‖ beyond this terminates the episode
-    wrench_scale: float = 200.0  # N per unit of the wrench action, per axis
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            _require(
-                isinstance(value, (int, float))
-                and not isinstance(value, bool)
-                and math.isfinite(value)
-                and value >= 0,
-                "TaskParams",
-                f.name,
-                f"must be a non-negative number, got {value!r}",
-            )
-            object.__setattr__(self, f.name, float(value))
-        for name in ("error_scale", "max_error", "wrench_scale"):
-            _require(getattr(self, name) > 0, "TaskParams", name, "must be positive")
-
-
 def plant_row(params: PlantParams) -> np.ndarray:
-    """Flatten ``params`` into the kernels' plant row (see :mod:`cable_env.layout`)."""
-    row = np.zeros(L.P_SIZE)
-    row[L.P_MASS] = params.mass
-    row[L.P_GRAVITY] = params.gravity
-    row[L.P_DRAG] = params.drag_gain
-    row[L.P_DAMPING] = params.damping
-    row[L.P_FEXT : L.P_FEXT + 3] = params.extra_force
-    row[L.P_TMIN] = params.tension_min
-    row[L.P_TMAX] = params.tension_max
+    """Flatten ``params`` into the kernels' plant row (:data:`cable_env.sim.layout.PLANT`)."""
+    lag_half = lag_full = 0.0
     # Exact discretisation of T' = (T_cmd − T)/tau over half and whole RK4 steps.
     if params.actuator_tau > 0:
-        row[L.P_LAG_HALF] = math.exp(-0.5 * params.h / params.actuator_tau)
-        row[L.P_LAG_FULL] = math.exp(-params.h / params.actuator_tau)
-    row[L.P_PULLEYS : L.P_PULLEYS + 12] = params.pulleys.ravel()
-    return row
+        lag_half = math.exp(-0.5 * params.h / params.actuator_tau)
+        lag_full = math.exp(-params.h / params.actuator_tau)
+    return L.PLANT.pack(
+        mass=params.mass,
+        gravity=params.gravity,
+        drag=params.drag_gain,
+        damping=params.damping,
+        fext=params.extra_force,
+        tmin=params.tension_min,
+        tmax=params.tension_max,
+        lag_half=lag_half,
+        lag_full=lag_full,
+        pulleys=params.pulleys,
+    )

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from cable_env import layout as L
-from cable_env.params import PlantParams, plant_row
+from cable_env.sim import layout as L
+from cable_env.sim.params import PlantParams, plant_row
 
 __all__ = ["Allocation", "distribute_tensions", "static_tensions"]
 

@@ -43,9 +43,9 @@ import math
 import numpy as np
 from numba import njit
 
-from cable_env import layout as L
-from cable_env.geometry import unit_vectors
-from cable_env.params import PlantParams
+from cable_env.sim import layout as L
+from cable_env.sim.geometry import unit_vectors
+from cable_env.sim.params import PlantParams
 
 __all__ = ["PAIRS", "capacity_margin", "capacity_margin_one", "facet_normals"]
 
@@ -82,7 +82,7 @@ def _unit(p, k, x, y, z):
 def capacity_margin_one(p, x, y, z, fx, fy, fz):
     """Capacity margin (N) of force (fx, fy, fz) at (x, y, z) for the plant row ``p``.
 
-    Pulleys and tension bounds come from ``p`` (columns in :mod:`cable_env.layout`).
+    Pulleys and tension bounds come from ``p`` (columns in :mod:`cable_env.sim.layout`).
     Positive inside the wrench set (the exact distance to its boundary), negative outside
     (the most violated facet's offset); see the module docstring. Scalars and tuples
     only, so the step kernel calls it without allocating.

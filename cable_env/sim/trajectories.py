@@ -22,7 +22,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numba import njit
 
-from cable_env import layout as L
+from cable_env.sim import layout as L
 
 __all__ = [
     "TRAJECTORIES",

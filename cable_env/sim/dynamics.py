@@ -23,8 +23,8 @@ import math
 import numpy as np
 from numba import njit, uint64
 
-from cable_env import layout as L
-from cable_env.params import PlantParams, plant_row
+from cable_env.sim import layout as L
+from cable_env.sim.params import PlantParams, plant_row
 
 __all__ = [
     "accelerations",

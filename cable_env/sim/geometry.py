@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cable_env.params import PlantParams
+from cable_env.sim.params import PlantParams
 
 __all__ = [
     "cable_length_rates",

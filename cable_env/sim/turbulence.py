@@ -4,7 +4,7 @@ spectral synthesis, the :class:`Turbulence` component and its intensity classes.
 u, v, w are the along-wind, cross-wind and vertical turbulence, frozen eddies advected at
 U = max(V_b, 1 m/s), so T = L/U; their strength follows the scenario's own mean wind V_b.
 They are produced at the control-step nodes t_k = k dt (the wind field,
-:mod:`cable_env.wind`, interpolates them linearly in between):
+:mod:`cable_env.sim.wind`, interpolates them linearly in between):
 
 - Dryden (MIL-F-8785C): u is first order (an Ornstein–Uhlenbeck process), v and w are
   second order, H(s) ∝ (1 + √3 T s)/(1 + T s)²; each axis is a two-state linear filter
@@ -15,22 +15,19 @@ They are produced at the control-step nodes t_k = k dt (the wind field,
   (:func:`kaimal_series`).
 
 The compiled steps (:func:`turbulence_step_one`, :func:`turbulence_start_one`) read the
-filter coefficients from the wind row (:mod:`cable_env.layout`).
+filter coefficients from the wind row (:mod:`cable_env.sim.layout`).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 
-from cable_env import layout as L
-
-if TYPE_CHECKING:  # the wind field composes the turbulence, not the other way round
-    from cable_env.wind import WindSpec
+from cable_env.sim import layout as L
+from cable_env.sim.checks import is_finite_number, require
 
 __all__ = [
     "BASE_TOLERANCE",
@@ -44,24 +41,14 @@ __all__ = [
     "kaimal_amplitudes",
     "kaimal_series",
     "kaimal_variance_below",
-    "simulate_turbulence",
     "synthesis_length",
+    "turbulence_chains",
     "turbulence_start_one",
     "turbulence_step_one",
 ]
 
 KNOT = 0.514444  # m/s
 FOOT = 0.3048  # m
-
-
-# ------------------------------------------------------------------------- validation
-def _check(ok: bool, owner: str, name: str, message: str) -> None:
-    if not ok:
-        raise ValueError(f"{owner}.{name}: {message}")
-
-
-def _finite(value: float) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 # ------------------------------------------------------------ compiled filter steps
@@ -114,7 +101,7 @@ def turbulence_start_one(w, noise, x, out):
 
 
 @njit(cache=True)
-def _turbulence_chains(w, noise, stationary_start, out):
+def turbulence_chains(w, noise, stationary_start, out):
     x = np.zeros(6)
     x_next = np.zeros(6)
     for c in range(noise.shape[0]):
@@ -158,7 +145,7 @@ def _chol2(a11: float, a21: float, a22: float) -> tuple[float, float, float]:
 
 
 def dryden_filter(sigma: float, time_constant: float, dt: float, order: int) -> np.ndarray:
-    """One axis's TF_SIZE filter coefficients (see :mod:`cable_env.layout`).
+    """One axis's TF_SIZE filter coefficients (see :mod:`cable_env.sim.layout`).
 
     ``order`` 1 (Dryden u): the Ornstein–Uhlenbeck process with spectrum
     S(f) = 4 σ² T / (1 + (2π f T)²), x⁺ = a x + σ √(1 − a²) n, a = e^(−dt/T).
@@ -306,14 +293,14 @@ class Turbulence:
     w20: float | None = None  # m/s, wind at 20 ft (Dryden only)
 
     def __post_init__(self) -> None:
-        _check(
+        require(
             self.model in TURBULENCE_MODELS,
             "Turbulence",
             "model",
             f"must be one of {', '.join(TURBULENCE_MODELS)}, got {self.model!r}",
         )
         if isinstance(self.intensity, str):
-            _check(
+            require(
                 self.intensity in INTENSITIES,
                 "Turbulence",
                 "intensity",
@@ -321,33 +308,33 @@ class Turbulence:
                 f"got {self.intensity!r}",
             )
         elif self.intensity is not None:
-            _check(
-                _finite(self.intensity) and 0.0 <= self.intensity <= 1.0,
+            require(
+                is_finite_number(self.intensity) and 0.0 <= self.intensity <= 1.0,
                 "Turbulence",
                 "intensity",
                 f"a turbulence intensity σ_u/U must lie in [0, 1], got {self.intensity!r}",
             )
         if self.w20 is not None:
-            _check(
-                _finite(self.w20) and self.w20 >= 0.0,
+            require(
+                is_finite_number(self.w20) and self.w20 >= 0.0,
                 "Turbulence",
                 "w20",
                 f"must be a non-negative number of m/s, got {self.w20!r}",
             )
-            _check(
+            require(
                 self.model == "dryden",
                 "Turbulence",
                 "w20",
                 f"applies to model = 'dryden' only, not {self.model!r}",
             )
-            _check(
+            require(
                 self.intensity is None,
                 "Turbulence",
                 "w20",
                 "set either intensity or w20, not both",
             )
-        _check(
-            _finite(self.height) and self.height > 0,
+        require(
+            is_finite_number(self.height) and self.height > 0,
             "Turbulence",
             "height",
             "must be a positive number",
@@ -389,36 +376,3 @@ class Turbulence:
             return np.array([lu, lu, self.height])
         lam = 0.7 * min(self.height, 60.0)
         return np.array([8.1 * lam, 2.7 * lam, 0.66 * lam])
-
-
-def simulate_turbulence(
-    spec: WindSpec,
-    dt: float,
-    steps: int,
-    rng: np.random.Generator,
-    chains: int = 1,
-    stationary_start: bool = True,
-) -> np.ndarray:
-    """The turbulence (u, v, w) at ``steps`` control-step nodes, shape (chains, steps, 3), m/s.
-
-    Node k is t = k dt. The environment's own primitives and draws: Dryden steps the
-    compiled filter of :func:`turbulence_step_one` with (steps, 6) standard normals per
-    chain, row 0 drawing the stationary start (or, without ``stationary_start``, unused
-    and the chain starts at zero); Kaimal synthesises each chain as one episode of
-    ``steps`` nodes with :func:`kaimal_series`. A chain drawn from a generator in the
-    state the environment's reset leaves it (after the random component's R and φ_n) is
-    that episode's turbulence, for a scenario of ``steps − 1`` control steps without
-    sensor noise.
-    """
-    row = spec.encode(dt)
-    out = np.zeros((chains, steps, 3))
-    if row[L.W_TURB_KIND] == L.TURB_SERIES:
-        amp = kaimal_amplitudes(
-            row[L.W_TURB_SIGMA : L.W_TURB_SIGMA + 3], spec.turbulence_time_constants(), dt, steps
-        )
-        for c in range(chains):
-            out[c] = kaimal_series(amp, steps, rng)
-        return out
-    noise = rng.standard_normal((chains, steps, L.N_TURB_SIZE))
-    _turbulence_chains(row, noise, stationary_start, out)
-    return out

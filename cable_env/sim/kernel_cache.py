@@ -1,16 +1,22 @@
-"""Compiled-kernel cache keyed to every physics source file, so no edit leaves it stale.
+"""Compiled-kernel cache keyed to the physics folder, so no edit leaves it stale.
 
 numba keys a function's on-disk cache to the source of the file that *defines* it. The
 step kernel inlines callees from other files (dynamics, wind, trajectories, allocation),
 so an edit to ``dynamics.py`` alone would leave ``kernel.py``'s cached machine code in
-force: the tests would run the old physics. Here every compiled function of the package
-gets one stamp instead, a digest of all the package's physics sources (every ``.py``
-file of :mod:`cable_env` outside :mod:`cable_env.bench`, which compiles nothing). Any
-edit anywhere in the physics changes the stamp of every cached function, and numba
-recompiles them on the next call (about 13 s once) instead of loading stale code.
+force: the tests would run the old physics. Here every compiled function of
+:mod:`cable_env.sim` gets one stamp instead, a digest of that folder's sources (exactly
+the folder: the task layer, the envs and the benchmark are not in it, so a docstring
+edit there recompiles nothing). Any edit in the physics changes the stamp of every
+cached function, and numba recompiles them on the next call instead of loading stale
+code.
 
-:func:`install` puts the locators first in numba's list; ``import cable_env`` calls it
-before any compiled module is imported. Functions outside the package are untouched.
+Compiled task code above the physics (:mod:`cable_env.task`, which inlines the kernel and
+reads its row layouts) is stamped with the same digest joined to the digest of its own
+folder, so an edit to either recompiles it.
+
+:func:`install` puts the locators first in numba's list; importing :mod:`cable_env.sim`
+calls it before any compiled module is imported. Functions outside the package are
+untouched.
 """
 
 from __future__ import annotations
@@ -23,8 +29,8 @@ from numba.core import caching
 
 __all__ = ["install", "source_digest"]
 
-PACKAGE_DIR = Path(__file__).resolve().parent
-EXCLUDED = ("bench",)  # subpackages without compiled code
+SIM_DIR = Path(__file__).resolve().parent
+PACKAGE_DIR = SIM_DIR.parent  # compiled task modules above sim/ are stamped too
 
 # numba renamed its locator classes in 0.63 (the leading underscore went away).
 _IMPL = getattr(caching, "CacheImpl", None) or caching._CacheImpl
@@ -32,53 +38,53 @@ _IN_TREE = getattr(caching, "InTreeCacheLocator", None) or caching._InTreeCacheL
 _USER_DIR = getattr(caching, "UserProvidedCacheLocator", None) or caching._UserProvidedCacheLocator
 
 
-def _sources() -> list[Path]:
-    return sorted(
-        p for p in PACKAGE_DIR.rglob("*.py") if p.relative_to(PACKAGE_DIR).parts[0] not in EXCLUDED
-    )
-
-
 _memo: dict[tuple, str] = {}
 
 
-def source_digest() -> str:
-    """SHA-256 over the paths and contents of the package's physics sources.
+def source_digest(folder: Path = SIM_DIR) -> str:
+    """SHA-256 over the paths and contents of the ``.py`` files of ``folder`` (default:
+    :mod:`cable_env.sim`).
 
     Recomputed whenever any file's size or modification time changes (an edit made while
     a process runs is seen by the next compilation in it).
     """
-    files = _sources()
+    files = sorted(folder.rglob("*.py"))
     stats = [(p, os.stat(p)) for p in files]
     key = tuple((str(p), st.st_mtime_ns, st.st_size) for p, st in stats)
     if key not in _memo:
         h = hashlib.sha256()
         for p in files:
-            h.update(str(p.relative_to(PACKAGE_DIR)).encode())
+            h.update(str(p.relative_to(folder)).encode())
             h.update(b"\0")
             h.update(p.read_bytes())
             h.update(b"\0")
-        _memo.clear()
         _memo[key] = h.hexdigest()
     return _memo[key]
 
 
-def _in_package(py_file: str) -> bool:
+def _relative(py_file: str) -> Path | None:
     try:
-        rel = Path(py_file).resolve().relative_to(PACKAGE_DIR)
+        return Path(py_file).resolve().relative_to(PACKAGE_DIR)
     except (OSError, ValueError):
-        return False
-    return rel.parts[0] not in EXCLUDED
+        return None
 
 
 class _PackageStamp:
-    """Mixin: the source stamp of every function in the package is the package digest."""
+    """Mixin: a compiled function in sim/ is stamped with the sim digest; one in another
+    subpackage with that digest and its own subpackage's; one in a plain module of the
+    package with the sim digest and its file's own stamp."""
 
     def get_source_stamp(self):
-        return source_digest()
+        rel = _relative(self._py_file)
+        if rel.parts[0] == "sim":
+            return source_digest()
+        if len(rel.parts) > 1:
+            return source_digest(), source_digest(PACKAGE_DIR / rel.parts[0])
+        return source_digest(), super().get_source_stamp()
 
     @classmethod
     def from_function(cls, py_func, py_file):
-        if not _in_package(py_file):
+        if _relative(py_file) is None:
             return None
         return super().from_function(py_func, py_file)
 

@@ -1,75 +1,66 @@
-"""The compiled control step and reset of a batch of robots.
+"""The compiled physics step and reset of a block of robots.
 
-One call advances every active robot by one control step: map the action to a tension
-command (tension mode) or allocate a wrench (wrench mode), advance the turbulence, fill
-the wind samples, integrate with RK4, evaluate the reference and the capacity margin of
-the force it needs, then write the observation, the info row, the reward and the
-termination flags. The per-robot work is the composition of the primitives in
-:mod:`dynamics`, :mod:`wind`, :mod:`trajectories`, :mod:`allocation` and
-:mod:`capacity`; nothing here restates their formulas.
+:func:`step_block` advances every active robot of one block by one control step: map the
+action to a tension command (tension mode) or allocate a wrench (wrench mode), advance
+the turbulence, fill the wind samples, integrate with RK4, evaluate the reference and the
+capacity margin of the force it needs, measure the state with the scenario's sensor
+noise, then write the output row (:data:`~cable_env.sim.layout.OUTPUT`) and the plant's
+own failure code (frame, ground, non-finite state). The per-robot work is the
+composition of the primitives in :mod:`dynamics`, :mod:`wind`, :mod:`trajectories`,
+:mod:`allocation` and :mod:`capacity`; nothing here restates their formulas. What the
+task makes of the output row (observation, reward, termination) is not physics and is
+computed one layer up (:mod:`cable_env.task`), which composes these functions into
+the env's compiled step.
 
 Robots go through in blocks of ``layout.LANES``: a scalar pass prepares each robot's lane
 (command, wind samples), the lane integrator advances the whole block, and a scalar pass
-writes the outputs. Arguments (leading axis = robot; columns in :mod:`cable_env.layout`):
+writes the outputs. Arguments (leading axis = robot; columns in :mod:`cable_env.sim.layout`):
 ``rows`` (N, R) floats (state, plant, wind, episode, scratch, counters and the shared
-task/nominal row), ``noise`` (N, chunk, 13), ``action`` (N, 3 or 4), ``obs`` (N, 22)
-float32, ``out`` (N, O), ``blocks`` (number of blocks, lane block size) scratch. Few
-arguments keep the call from Python cheap, which matters for the single env.
+settings/nominal row), ``noise`` (N, chunk, 16), ``action`` (N, 3 or 4), ``out`` (N, O),
+``blocks`` (number of blocks, lane block size) scratch.
 """
 
 from __future__ import annotations
 
 import math
 
-from numba import njit, prange
+from numba import njit
 
-from cable_env import layout as L
-from cable_env.allocation import allocate_one
-from cable_env.capacity import capacity_margin_one
-from cable_env.dynamics import (
+from cable_env.sim import layout as L
+from cable_env.sim.allocation import allocate_one
+from cable_env.sim.capacity import capacity_margin_one
+from cable_env.sim.dynamics import (
     integrate_lanes,
     load_lane,
     split_block,
     store_lane,
     wind_force_one,
 )
-from cable_env.trajectories import reference_one
-from cable_env.wind import (
-    fill_wind_samples,
-    turbulence_start_one,
-    turbulence_step_one,
-    wind_velocity_one,
-)
+from cable_env.sim.trajectories import reference_one
+from cable_env.sim.turbulence import turbulence_start_one, turbulence_step_one
+from cable_env.sim.wind import fill_wind_samples, wind_velocity_one
 
 
 @njit(cache=True, inline="always")
-def _bounded(x, lim):
-    """x clipped into [−lim, lim]; non-finite values (after a blow-up) read 0."""
-    if not math.isfinite(x):
-        return 0.0
-    return min(max(x, -lim), lim)
+def measure_one(s, e, nz, ref, o):
+    """The true and the measured state of row ``s``, and the reference ``ref``, into ``o``.
 
-
-@njit(cache=True, inline="always")
-def observe_one(s, e, nz, ref, ob, o):
-    """Write the measured observation of state row ``s`` and the reference ``ref``."""
+    The sensors add the episode's white noise (standard normals ``nz`` scaled by the
+    episode row's standard deviations); the wrench-mode allocator keeps the measured
+    position.
+    """
     for j in range(3):
         qm = s[L.S_Q + j] + e[L.E_POS_STD] * nz[L.N_POS + j]
-        vm = s[L.S_QD + j] + e[L.E_VEL_STD] * nz[L.N_VEL + j]
         s[L.S_QMEAS + j] = qm
-        ob[L.OBS_ERR + j] = _bounded(ref[j] - qm, L.OBS_LIM_ERR)
-        ob[L.OBS_ERR_RATE + j] = _bounded(ref[3 + j] - vm, L.OBS_LIM_RATE)
-        ob[L.OBS_POS + j] = _bounded(qm * L.POS_SCALE, L.OBS_LIM_POS)
-        ob[L.OBS_VEL + j] = _bounded(vm, L.OBS_LIM_RATE)
-        ob[L.OBS_REF_VEL + j] = _bounded(ref[3 + j], L.OBS_LIM_RATE)
-        ob[L.OBS_REF_ACC + j] = _bounded(ref[6 + j], L.OBS_LIM_ACC)
+        o[L.O_QMEAS + j] = qm
+        o[L.O_QDMEAS + j] = s[L.S_QD + j] + e[L.E_VEL_STD] * nz[L.N_VEL + j]
         o[L.O_Q + j] = s[L.S_Q + j]
         o[L.O_QD + j] = s[L.S_QD + j]
         o[L.O_QREF + j] = ref[j]
         o[L.O_QDREF + j] = ref[3 + j]
+        o[L.O_QDDREF + j] = ref[6 + j]
     for k in range(4):
-        tm = s[L.S_T + k] + e[L.E_TEN_STD] * nz[L.N_TEN + k]
-        ob[L.OBS_TENSION + k] = _bounded(tm * L.TENSION_SCALE, L.OBS_LIM_TENSION)
+        o[L.O_TMEAS + k] = s[L.S_T + k] + e[L.E_TEN_STD] * nz[L.N_TEN + k]
         o[L.O_T + k] = s[L.S_T + k]
 
 
@@ -115,8 +106,8 @@ def _reference_margin_output(p, ref, o):
 
 
 @njit(cache=True, inline="always")
-def _failure(s, p, err, max_error):
-    """FAIL_* code of state row ``s``."""
+def plant_failure(s, p):
+    """The plant's own FAIL_* code of state row ``s`` (the tracking bound is the task's)."""
     for j in range(6):
         if not math.isfinite(s[j]):
             return L.FAIL_NONFINITE
@@ -132,8 +123,6 @@ def _failure(s, p, err, max_error):
         zmax = min(zmax, bz)
     if x < xmin or x > xmax or y < ymin or y > ymax or z >= zmax:
         return L.FAIL_FRAME
-    if err > max_error:
-        return L.FAIL_ERROR
     return L.FAIL_NONE
 
 
@@ -221,11 +210,11 @@ def _prepare(i, lane, rows, noise, action, out, a, x0):
 
 
 @njit(cache=True, inline="always")
-def _finish(i, row, rows, noise, obs, out):
-    """Everything after the integration: outputs, reward and termination of robot ``i``."""
+def _finish(i, row, rows, noise, out):
+    """Everything after the integration: the output row of robot ``i``."""
     s, p, _, e, work, count, shared = _segments(rows[i])
     turb1 = work[L.WORK_TURB : L.WORK_TURB + 3]
-    o, ob = out[i], obs[i]
+    o = out[i]
     for j in range(3):
         s[L.S_TURB + j] = turb1[j]
     for j in range(6):
@@ -240,31 +229,21 @@ def _finish(i, row, rows, noise, obs, out):
     ey = ref[1] - s[L.S_Q + 1]
     ez = ref[2] - s[L.S_Q + 2]
     err = math.sqrt(ex * ex + ey * ey + ez * ez)
-    observe_one(s, e, noise[i, row], ref, ob, o)
+    measure_one(s, e, noise[i, row], ref, o)
     count[L.I_ROW] = row + 1
-    failure = _failure(s, p, err, shared[L.K_MAX_ERROR])
-    tmin, tmax = p[L.P_TMIN], p[L.P_TMAX]
-    tv = 0.0
+    change = 0.0
     for c in range(4):
-        tv += abs(o[L.O_TCMD + c] - s[L.S_PREV_CMD + c])
+        change += abs(o[L.O_TCMD + c] - s[L.S_PREV_CMD + c])
         s[L.S_PREV_CMD + c] = o[L.O_TCMD + c]
-    terminated = failure != L.FAIL_NONE
-    if failure == L.FAIL_NONFINITE:
-        err = shared[L.K_MAX_ERROR]
-    reward = -err / shared[L.K_ERROR_SCALE] - shared[L.K_TV_WEIGHT] * tv / (tmax - tmin)
-    if terminated:
-        reward -= shared[L.K_FAILURE_PENALTY]
+    o[L.O_CMD_CHANGE] = change
     o[L.O_ERROR] = err
     o[L.O_TIME] = t1
-    o[L.O_REWARD] = reward
-    o[L.O_TERMINATED] = 1.0 if terminated else 0.0
-    o[L.O_TRUNCATED] = 1.0 if (not terminated and k >= e[L.E_STEPS]) else 0.0
-    o[L.O_FAILURE] = failure
+    o[L.O_FAILURE] = plant_failure(s, p)
     return 1 if row + 1 >= noise.shape[1] else 0
 
 
 @njit(cache=True)
-def step_block(block, rows, noise, action, obs, out, blocks):
+def step_block(block, rows, noise, action, out, blocks):
     """Advance robots ``block * LANES`` … of the batch; returns how many need new noise."""
     n = rows.shape[0]
     first = block * L.LANES
@@ -287,12 +266,13 @@ def step_block(block, rows, noise, action, obs, out, blocks):
         if rows[i, active] == 0.0:
             continue
         store_lane(x0, lane, rows[i, L.R_STATE : L.R_PLANT])
-        need += _finish(i, int(rows[i, L.R_COUNT + L.I_ROW]), rows, noise, obs, out)
+        need += _finish(i, int(rows[i, L.R_COUNT + L.I_ROW]), rows, noise, out)
     return need
 
 
 @njit(cache=True)
-def _all_finite(action):
+def all_finite(action):
+    """Whether every entry of ``action`` is finite."""
     for i in range(action.shape[0]):
         for c in range(action.shape[1]):
             if not math.isfinite(action[i, c]):
@@ -301,30 +281,7 @@ def _all_finite(action):
 
 
 @njit(cache=True)
-def step_serial(rows, noise, action, obs, out, blocks):
-    """Step all robots in one thread; returns −1 on a non-finite action (nothing changed),
-    else the number of robots whose noise buffer needs a refill."""
-    if not _all_finite(action):
-        return -1
-    need = 0
-    for block in range(blocks.shape[0]):
-        need += step_block(block, rows, noise, action, obs, out, blocks)
-    return need
-
-
-@njit(cache=True, parallel=True)
-def step_parallel(rows, noise, action, obs, out, blocks):
-    """:func:`step_serial` with the blocks spread over all cores; identical results."""
-    if not _all_finite(action):
-        return -1
-    need = 0
-    for block in prange(blocks.shape[0]):
-        need += step_block(block, rows, noise, action, obs, out, blocks)
-    return need
-
-
-@njit(cache=True)
-def reset_one(i, rows, noise, obs, out):
+def reset_one(i, rows, noise, out):
     """Finish resetting robot ``i`` whose rows, q0, q̇0 and noise block are already set.
 
     The winches start at the tensions that give the true plant the reference acceleration
@@ -332,7 +289,7 @@ def reset_one(i, rows, noise, obs, out):
     reference margin), so the episode starts without a tension jump and q̈(0) = q̈_d(0).
     """
     s, p, w, e, work, count, _ = _segments(rows[i])
-    o, ob = out[i], obs[i]
+    o = out[i]
     ref = reference_one(int(e[L.E_TRAJ_KIND]), e[L.E_TRAJ :], 0.0)
     turb = s[L.S_TURB : L.S_TURB + 3]
     turbulence_start_one(  # node 0 of the turbulence, from the noise row of the reset
@@ -363,7 +320,7 @@ def reset_one(i, rows, noise, obs, out):
         o[L.O_TCMD + c] = tension[c]
     count[L.I_STEP] = 0.0
     count[L.I_ROW] = 1.0  # row 0 is this observation's noise; steps use rows 1, 2, …
-    observe_one(s, e, noise[i, 0], ref, ob, o)
+    measure_one(s, e, noise[i, 0], ref, o)
     ex = ref[0] - s[L.S_Q]
     ey = ref[1] - s[L.S_Q + 1]
     ez = ref[2] - s[L.S_Q + 2]
@@ -371,13 +328,12 @@ def reset_one(i, rows, noise, obs, out):
     o[L.O_ERROR] = math.sqrt(ex * ex + ey * ey + ez * ez)
     o[L.O_WRENCH_ERR] = werr
     o[L.O_TIME] = 0.0
-    o[L.O_REWARD] = 0.0
-    o[L.O_TERMINATED] = 0.0
-    o[L.O_TRUNCATED] = 0.0
+    o[L.O_CMD_CHANGE] = 0.0
     o[L.O_FAILURE] = L.FAIL_NONE
 
 
 @njit(cache=True)
-def reset_robots(idx, rows, noise, obs, out):
+def reset_robots(idx, rows, noise, out):
+    """:func:`reset_one` for every robot index in ``idx``."""
     for j in range(idx.shape[0]):
-        reset_one(idx[j], rows, noise, obs, out)
+        reset_one(idx[j], rows, noise, out)

@@ -8,16 +8,14 @@ Wind velocity at time t (``DESIGN.md`` §2, paper eqs. 1–4):
 with heading ψ(t) = ψ_0 + ψ̇ t (the direction the wind blows toward), d̂ = (cos ψ, sin ψ, 0)
 and ĉ = (−sin ψ, cos ψ, 0). u, v, w are the along-wind, cross-wind and vertical
 turbulence (Dryden or Kaimal), produced at the control-step nodes t_k = k dt by
-:mod:`cable_env.turbulence` and interpolated linearly in between; the turbulence names
-(:class:`Turbulence`, :func:`dryden_filter`, :func:`kaimal_series`, …) are re-exported
-here.
+:mod:`cable_env.sim.turbulence` and interpolated linearly in between.
 
 The random component draws R ~ U(−1, 1) and φ_n ~ U(0, 2π) once per episode from the
 environment's generator: redrawing R every step would make it white noise whose strength
 depends on the step size.
 
 Each component is a small frozen dataclass; :class:`WindSpec` composes them and encodes
-them into the float row the compiled kernel reads (:mod:`cable_env.layout`). The scalar
+them into the float row the compiled kernel reads (:mod:`cable_env.sim.layout`). The scalar
 ``*_speed`` functions are the single implementation of each formula.
 """
 
@@ -29,49 +27,26 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from cable_env import layout as L
-from cable_env.turbulence import (  # re-exported: the wind's public turbulence names
+from cable_env.sim import layout as L
+from cable_env.sim.checks import is_finite_number, require
+from cable_env.sim.turbulence import (
     BASE_TOLERANCE,
-    DRYDEN_W20_KT,
-    INTENSITIES,
-    KAIMAL_IREF,
-    TURBULENCE_MODELS,
     Turbulence,
-    _check,
-    _finite,
     dryden_filter,
-    dryden_height_factor,
     kaimal_amplitudes,
     kaimal_series,
-    kaimal_variance_below,
-    simulate_turbulence,
-    synthesis_length,
-    turbulence_start_one,
-    turbulence_step_one,
+    turbulence_chains,
 )
 
 __all__ = [
-    "BASE_TOLERANCE",
-    "DRYDEN_W20_KT",
-    "INTENSITIES",
-    "KAIMAL_IREF",
-    "TURBULENCE_MODELS",
     "ExtremeOperatingGust",
     "Gust",
     "Ramp",
     "RandomWind",
-    "Turbulence",
     "WindSpec",
-    "dryden_filter",
-    "dryden_height_factor",
     "fill_wind_samples",
-    "kaimal_amplitudes",
-    "kaimal_series",
-    "kaimal_variance_below",
     "simulate_turbulence",
-    "synthesis_length",
-    "turbulence_start_one",
-    "turbulence_step_one",
+    "wind_speed_one",
     "wind_velocity_one",
 ]
 
@@ -231,8 +206,8 @@ class Gust:
 
     def __post_init__(self) -> None:
         for name in ("start", "period", "amplitude"):
-            _check(_finite(getattr(self, name)), "Gust", name, "must be a finite number")
-        _check(self.period > 0, "Gust", "period", "must be positive")
+            require(is_finite_number(getattr(self, name)), "Gust", name, "must be a finite number")
+        require(self.period > 0, "Gust", "period", "must be positive")
 
     def speed(self, t: np.ndarray) -> np.ndarray:
         """V_g(t), m/s."""
@@ -250,9 +225,9 @@ class Ramp:
 
     def __post_init__(self) -> None:
         for name in ("start", "peak", "hold", "amplitude"):
-            _check(_finite(getattr(self, name)), "Ramp", name, "must be a finite number")
-        _check(self.peak > self.start, "Ramp", "peak", f"must be after start = {self.start}")
-        _check(self.hold >= 0, "Ramp", "hold", "must be non-negative")
+            require(is_finite_number(getattr(self, name)), "Ramp", name, "must be a finite number")
+        require(self.peak > self.start, "Ramp", "peak", f"must be after start = {self.start}")
+        require(self.hold >= 0, "Ramp", "hold", "must be non-negative")
 
     def speed(self, t: np.ndarray) -> np.ndarray:
         """V_r(t), m/s."""
@@ -268,8 +243,10 @@ class RandomWind:
 
     def __post_init__(self) -> None:
         for name in ("amplitude", "omega"):
-            _check(_finite(getattr(self, name)), "RandomWind", name, "must be a finite number")
-        _check(self.amplitude >= 0, "RandomWind", "amplitude", "must be non-negative")
+            require(
+                is_finite_number(getattr(self, name)), "RandomWind", name, "must be a finite number"
+            )
+        require(self.amplitude >= 0, "RandomWind", "amplitude", "must be non-negative")
 
     def speed(self, t: np.ndarray, r: float, phase: float) -> np.ndarray:
         """V_n(t) for the episode draw (R = ``r``, φ_n = ``phase``), m/s."""
@@ -286,13 +263,13 @@ class ExtremeOperatingGust:
 
     def __post_init__(self) -> None:
         for name in ("start", "amplitude", "period"):
-            _check(
-                _finite(getattr(self, name)),
+            require(
+                is_finite_number(getattr(self, name)),
                 "ExtremeOperatingGust",
                 name,
                 "must be a finite number",
             )
-        _check(self.period > 0, "ExtremeOperatingGust", "period", "must be positive")
+        require(self.period > 0, "ExtremeOperatingGust", "period", "must be positive")
 
     def speed(self, t: np.ndarray) -> np.ndarray:
         """V_eog(t), m/s."""
@@ -314,9 +291,11 @@ class WindSpec:
 
     def __post_init__(self) -> None:
         for name in ("base", "heading_deg", "heading_rate_deg_s"):
-            _check(_finite(getattr(self, name)), "WindSpec", name, "must be a finite number")
+            require(
+                is_finite_number(getattr(self, name)), "WindSpec", name, "must be a finite number"
+            )
         object.__setattr__(self, "gusts", tuple(self.gusts))
-        _check(
+        require(
             len(self.gusts) <= L.MAX_GUSTS,
             "WindSpec",
             "gusts",
@@ -324,7 +303,7 @@ class WindSpec:
         )
         w20 = self.turbulence.class_mean_wind if self.turbulence is not None else None
         if w20 is not None:  # a named Dryden class is a wind speed, not a free setting
-            _check(
+            require(
                 abs(self.base - w20) <= BASE_TOLERANCE,
                 "WindSpec",
                 "base",
@@ -407,3 +386,36 @@ class WindSpec:
         out = np.empty(t.shape[0])
         _speed_series(row, np.ascontiguousarray(t), out)
         return out
+
+
+def simulate_turbulence(
+    spec: WindSpec,
+    dt: float,
+    steps: int,
+    rng: np.random.Generator,
+    chains: int = 1,
+    stationary_start: bool = True,
+) -> np.ndarray:
+    """The turbulence (u, v, w) at ``steps`` control-step nodes, shape (chains, steps, 3), m/s.
+
+    Node k is t = k dt. The environment's own primitives and draws: Dryden steps the
+    compiled filter of :func:`turbulence_step_one` with (steps, 6) standard normals per
+    chain, row 0 drawing the stationary start (or, without ``stationary_start``, unused
+    and the chain starts at zero); Kaimal synthesises each chain as one episode of
+    ``steps`` nodes with :func:`kaimal_series`. A chain drawn from a generator in the
+    state the environment's reset leaves it (after the random component's R and φ_n) is
+    that episode's turbulence, for a scenario of ``steps − 1`` control steps without
+    sensor noise.
+    """
+    row = spec.encode(dt)
+    out = np.zeros((chains, steps, 3))
+    if row[L.W_TURB_KIND] == L.TURB_SERIES:
+        amp = kaimal_amplitudes(
+            row[L.W_TURB_SIGMA : L.W_TURB_SIGMA + 3], spec.turbulence_time_constants(), dt, steps
+        )
+        for c in range(chains):
+            out[c] = kaimal_series(amp, steps, rng)
+        return out
+    noise = rng.standard_normal((chains, steps, L.N_TURB_SIZE))
+    turbulence_chains(row, noise, stationary_start, out)
+    return out
