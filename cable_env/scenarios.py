@@ -35,8 +35,9 @@ from __future__ import annotations
 import math
 import re
 import tomllib
+import typing
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import MISSING, dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -47,7 +48,6 @@ from cable_env.sim.params import PlantParams, SensorParams
 from cable_env.sim.trajectories import TRAJECTORIES, Circle, Trajectory, make_trajectory
 from cable_env.sim.turbulence import Turbulence
 from cable_env.sim.wind import (
-    ExtremeOperatingGust,
     Gust,
     Ramp,
     RandomWind,
@@ -472,78 +472,61 @@ def _read_params(reader: _Reader | None, cls: type) -> Any:
     return reader.build(cls, **kwargs)
 
 
+def _read_component(reader: _Reader, cls: type) -> Any:
+    """A wind component from its table, field by field from the dataclass declaration.
+
+    A field without a default is required, unless its metadata gives a ``file_default``;
+    its annotation says whether it takes a number, a string or either.
+    """
+    items = fields(cls)
+    reader.check_keys([f.name for f in items])
+    kwargs: dict[str, Any] = {}
+    for f in items:
+        has_default = f.default is not MISSING or f.default_factory is not MISSING
+        if not reader.has(f.name):
+            if "file_default" in f.metadata:
+                kwargs[f.name] = f.metadata["file_default"]
+            elif not has_default:
+                raise reader.fail(f.name, "is required")
+            continue
+        kinds = str(f.type)
+        value = reader.table[f.name]
+        if "str" in kinds and isinstance(value, str):
+            kwargs[f.name] = value
+        elif "float" in kinds or "int" in kinds:
+            kwargs[f.name] = reader.number(f.name)
+        else:
+            kwargs[f.name] = reader.string(f.name)
+    return reader.build(cls, **kwargs)
+
+
 def _read_wind(reader: _Reader | None) -> WindSpec:
+    """The ``[wind]`` table, read from :class:`WindSpec`'s declaration: numbers for its
+    scalar fields, a sub-table for each optional component, an array of tables for each
+    tuple of components (under the TOML key of the field's ``toml`` metadata)."""
     if reader is None:
         return WindSpec(base=0.0)
-    reader.check_keys(
-        ["heading_deg", "heading_rate_deg_s", "base", "gust", "ramp", "random", "turbulence", "eog"]
-    )
-    gusts = []
-    for g in reader.subs("gust"):
-        g.check_keys(["start", "period", "amplitude"])
-        gusts.append(
-            g.build(
-                Gust,
-                start=g.number("start"),
-                period=g.number("period"),
-                amplitude=g.number("amplitude"),
-            )
-        )
-    if len(gusts) > 8:
-        raise reader.fail("gust", f"at most 8 gusts are supported, got {len(gusts)}")
-    ramp = reader.sub("ramp")
-    if ramp is not None:
-        ramp.check_keys(["start", "peak", "hold", "amplitude"])
-        ramp = ramp.build(
-            Ramp,
-            start=ramp.number("start"),
-            peak=ramp.number("peak"),
-            hold=ramp.number("hold", 0.0),
-            amplitude=ramp.number("amplitude"),
-        )
-    rnd = reader.sub("random")
-    if rnd is not None:
-        rnd.check_keys(["amplitude", "omega"])
-        rnd = rnd.build(RandomWind, amplitude=rnd.number("amplitude"), omega=rnd.number("omega"))
-    turb = reader.sub("turbulence")
-    if turb is not None:
-        turb.check_keys(["model", "intensity", "w20", "height"])
-        # intensity: a class name or a number σ_u/U; absent, Dryden follows W20 = base.
-        intensity = None
-        if turb.has("intensity"):
-            value = turb.table["intensity"]
-            intensity = turb.string("intensity") if isinstance(value, str) else None
-            if intensity is None:
-                intensity = turb.number("intensity")
-        turb = turb.build(
-            Turbulence,
-            model=turb.string("model"),
-            intensity=intensity,
-            height=turb.number("height", 10.0),
-            w20=turb.number("w20") if turb.has("w20") else None,
-        )
-    eog = reader.sub("eog")
-    if eog is not None:
-        eog.check_keys(["start", "amplitude", "period"])
-        eog = eog.build(
-            ExtremeOperatingGust,
-            start=eog.number("start"),
-            amplitude=eog.number("amplitude"),
-            period=eog.number("period", 10.5),
-        )
+    hints = typing.get_type_hints(WindSpec)
+    keys = {f.metadata.get("toml", f.name): f for f in fields(WindSpec)}
+    reader.check_keys(keys)
+    kwargs: dict[str, Any] = {}
+    for key, f in keys.items():
+        hint = hints[f.name]
+        if typing.get_origin(hint) is tuple:  # tuple[Component, ...]
+            cls = typing.get_args(hint)[0]
+            kwargs[f.name] = tuple(_read_component(sub, cls) for sub in reader.subs(key))
+        elif hint is float:
+            if reader.has(key):
+                kwargs[f.name] = reader.number(key)
+        else:  # Component | None
+            cls = next(t for t in typing.get_args(hint) if t is not type(None))
+            sub = reader.sub(key)
+            kwargs[f.name] = None if sub is None else _read_component(sub, cls)
     # A named Dryden class is a wind speed (its W20): it is the default base wind.
+    turb = kwargs.get("turbulence")
     class_wind = turb.class_mean_wind if turb is not None else None
-    return reader.build(
-        WindSpec,
-        base=reader.number("base", 0.0 if class_wind is None else class_wind),
-        heading_deg=reader.number("heading_deg", 0.0),
-        heading_rate_deg_s=reader.number("heading_rate_deg_s", 0.0),
-        gusts=tuple(gusts),
-        ramp=ramp,
-        random=rnd,
-        turbulence=turb,
-        eog=eog,
-    )
+    kwargs.setdefault("base", 0.0 if class_wind is None else class_wind)
+    return reader.build(WindSpec, **kwargs)
 
 
 _TOP_FIELDS = (

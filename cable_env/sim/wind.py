@@ -220,7 +220,7 @@ class Ramp:
 
     start: float  # t_r1, s
     peak: float  # t_r2, s
-    hold: float  # t_r3, s
+    hold: float = field(metadata={"file_default": 0.0})  # t_r3, s
     amplitude: float  # V_rmax, m/s
 
     def __post_init__(self) -> None:
@@ -283,7 +283,7 @@ class WindSpec:
     base: float = 0.0  # V_b, m/s (paper eq. 1; the paper's scenarios use 5 m/s)
     heading_deg: float = 0.0  # ψ_0, direction the wind blows toward, degrees from +x
     heading_rate_deg_s: float = 0.0  # ψ̇, degrees per second (turning wind)
-    gusts: tuple[Gust, ...] = field(default_factory=tuple)
+    gusts: tuple[Gust, ...] = field(default_factory=tuple, metadata={"toml": "gust"})
     ramp: Ramp | None = None
     random: RandomWind | None = None
     turbulence: Turbulence | None = None
