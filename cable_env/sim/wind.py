@@ -338,44 +338,47 @@ class WindSpec:
 
         The random draw is left at R = 0; the environment sets it at each reset.
         """
-        w = np.zeros(L.W_SIZE)
-        w[L.W_BASE] = self.base
-        w[L.W_HEADING] = math.radians(self.heading_deg)
-        w[L.W_COS_HEADING] = math.cos(w[L.W_HEADING])
-        w[L.W_SIN_HEADING] = math.sin(w[L.W_HEADING])
-        w[L.W_TURN] = math.radians(self.heading_rate_deg_s)
-        w[L.W_RAND_DC] = 1.0
+        heading = math.radians(self.heading_deg)
+        v = {
+            "base": self.base,
+            "heading": heading,
+            "cos_heading": math.cos(heading),
+            "sin_heading": math.sin(heading),
+            "turn": math.radians(self.heading_rate_deg_s),
+            "rand_dc": 1.0,
+        }
         if self.random is not None:
-            w[L.W_RAND_MAX] = self.random.amplitude
-            w[L.W_RAND_OMEGA] = self.random.omega
             half = 0.5 * dt / substeps
-            w[L.W_RAND_DC] = math.cos(self.random.omega * half)
-            w[L.W_RAND_DS] = math.sin(self.random.omega * half)
+            v["rand_max"] = self.random.amplitude
+            v["rand_omega"] = self.random.omega
+            v["rand_dc"] = math.cos(self.random.omega * half)
+            v["rand_ds"] = math.sin(self.random.omega * half)
         if self.ramp is not None:
             r = self.ramp
-            w[L.W_RAMP_START : L.W_RAMP_AMP + 1] = (r.start, r.peak, r.hold, r.amplitude)
+            v.update(ramp_start=r.start, ramp_peak=r.peak, ramp_hold=r.hold, ramp_amp=r.amplitude)
         if self.eog is not None:
-            w[L.W_EOG_START : L.W_EOG_AMP + 1] = (
-                self.eog.start,
-                self.eog.period,
-                self.eog.amplitude,
-            )
+            e = self.eog
+            v.update(eog_start=e.start, eog_period=e.period, eog_amp=e.amplitude)
         sigma = self.turbulence_sigma()
-        w[L.W_TURB_SIGMA : L.W_TURB_SIGMA + 3] = sigma
+        v["turb_sigma"] = sigma
         if self.turbulent:
             times = self.turbulence_time_constants()
             if self.turbulence.model == "kaimal":
-                w[L.W_TURB_KIND] = L.TURB_SERIES
+                v["turb_kind"] = L.TURB_SERIES
             else:  # Dryden: u first order, v and w second order
-                w[L.W_TURB_KIND] = L.TURB_FILTER
-                for j, order in enumerate((1, 2, 2)):
-                    f = L.W_TURB_FILTER + L.TF_SIZE * j
-                    w[f : f + L.TF_SIZE] = dryden_filter(sigma[j], times[j], dt, order)
-        w[L.W_NGUST] = len(self.gusts)
+                v["turb_kind"] = L.TURB_FILTER
+                v["turb_filter"] = np.concatenate(
+                    [
+                        dryden_filter(sigma[j], times[j], dt, order)
+                        for j, order in enumerate((1, 2, 2))
+                    ]
+                )
+        v["ngust"] = len(self.gusts)
+        gusts = np.zeros((L.MAX_GUSTS, 3))
         for g, gust in enumerate(self.gusts):
-            c = L.W_GUST + 3 * g
-            w[c : c + 3] = (gust.start, gust.period, gust.amplitude)
-        return w
+            gusts[g] = (gust.start, gust.period, gust.amplitude)
+        v["gust"] = gusts
+        return L.WIND.pack(v)
 
     def speed(self, t: np.ndarray, random_r: float = 0.0, random_phase: float = 0.0) -> np.ndarray:
         """V(t) along the heading for an episode's random draw, m/s (no turbulence)."""
