@@ -9,6 +9,9 @@ alike, and a description edit invalidates no results file.
 
 The serialisation is JSON with sorted keys: each dataclass as its class name and its
 fields, tuples and arrays as lists, floats exactly (Python's shortest repr round-trips).
+An absent optional part (a field that is None or an empty tuple, such as a wind
+component a scenario does not use) is left out, so adding a new optional component to
+the code keeps every existing scenario's hash; any set value, defaults included, counts.
 A hash carries the version of this format (``v2-`` + 16 hex digits), so a results file
 scored with an earlier kind of hash is told apart (:func:`is_current_hash`).
 """
@@ -35,8 +38,9 @@ def _plain(value: Any) -> Any:
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         out = {"type": type(value).__name__}
         for f in dataclasses.fields(value):
-            if f.name not in _NOT_PHYSICS:
-                out[f.name] = _plain(getattr(value, f.name))
+            part = getattr(value, f.name)
+            if f.name not in _NOT_PHYSICS and part is not None and part != ():
+                out[f.name] = _plain(part)
         return out
     if isinstance(value, (tuple, list)):
         return [_plain(v) for v in value]

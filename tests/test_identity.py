@@ -68,6 +68,17 @@ def test_the_hash_is_versioned_and_an_old_style_hash_is_told_apart():
     assert '"identity_version":2' in canonical_form(get_scenario("paper"))
 
 
+def test_an_unused_optional_component_is_left_out_so_a_new_one_keeps_old_hashes():
+    # paper has gusts, a ramp and the random term, but no turbulence and no extreme gust.
+    paper = get_scenario("paper")
+    assert paper.wind.eog is None and paper.wind.turbulence is None
+    form = canonical_form(paper)
+    assert '"eog"' not in form and '"turbulence"' not in form
+    assert '"ramp"' in form and '"gusts"' in form
+    calm = get_scenario("calm")
+    assert calm.wind.gusts == () and '"gusts"' not in canonical_form(calm)
+
+
 def test_generators_hash_by_their_ranges():
     gen = get_scenario("random-gusts")
     assert scenario_hash(dataclasses.replace(gen, description="other")) == scenario_hash(gen)
