@@ -314,20 +314,33 @@ _SCALARS = tuple(
     (key, cols.start, kind) for key, cols, kind in _INFO if cols.stop - cols.start == 1
 )
 _SCALAR_COLUMNS = np.array([c for _, c, _ in _SCALARS])
-_SCALAR_KEYS = tuple(key for key, _, _ in _SCALARS)
-_BOOLS = tuple(key for key, _, kind in _SCALARS if kind is bool)
-_INTS = tuple(key for key, _, kind in _SCALARS if kind is int)
 
 
-def info_from_row(o: np.ndarray) -> dict:
-    """The info dict of one robot: views into its fresh output row ``o``, and scalars."""
-    info = {key: o[cols] for key, cols in _ARRAYS}
-    info.update(zip(_SCALAR_KEYS, o[_SCALAR_COLUMNS].tolist(), strict=True))
-    for key in _BOOLS:
-        info[key] = info[key] > 0.5
-    for key in _INTS:
-        info[key] = int(info[key])
-    return info
+def _compile_info_from_row():
+    """Generate :func:`info_from_row` from the declaration, spelled out with literal
+    columns: it runs at every step of the single env, where a loop over the fields would
+    cost a third of the step."""
+    cols = [c for _, c, _ in _SCALARS]
+    contiguous = cols == list(range(cols[0], cols[0] + len(cols)))
+    pick = f"o[{cols[0]}:{cols[-1] + 1}]" if contiguous else "o[_SCALAR_COLUMNS]"
+    names = [f"s{j}" for j in range(len(_SCALARS))]
+    cast = {bool: "{} > 0.5", int: "int({})", float: "{}"}
+    body = [f"    {', '.join(names)}, = {pick}.tolist()", "    return {"]
+    body += [f"        {key!r}: o[{c.start}:{c.stop}]," for key, c in _ARRAYS]
+    body += [
+        f"        {key!r}: {cast[kind].format(name)},"
+        for (key, _, kind), name in zip(_SCALARS, names, strict=True)
+    ]
+    source = "def info_from_row(o):\n" + "\n".join(body) + "\n    }\n"
+    scope = {"_SCALAR_COLUMNS": _SCALAR_COLUMNS}
+    exec(compile(source, f"<info_from_row of {__name__}>", "exec"), scope)
+    fn = scope["info_from_row"]
+    fn.__doc__ = "The info dict of one robot: views into its fresh output row ``o``, and scalars."
+    fn.__module__ = __name__
+    return fn
+
+
+info_from_row = _compile_info_from_row()
 
 
 def info_from_rows(o: np.ndarray) -> dict:
