@@ -303,8 +303,8 @@ def train(args: Args) -> dict[str, Any]:
         scored = evaluate(
             DeterministicPolicy(agent, obs_rms), [args.eval_scenario], args.eval_seeds
         )
-        result["eval"] = scored["overall"]
-        rmse = scored["overall"]["rmse_m"]["mean"]
+        result["eval"] = scored.overall
+        rmse = scored.overall["rmse_m"]["mean"]
         print(
             f"evaluation on {args.eval_scenario}, seeds {list(args.eval_seeds)}: RMSE {rmse:.3f} m"
         )

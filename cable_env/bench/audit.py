@@ -23,17 +23,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
+from cable_env.bench.scoring import TRACK_NAMES
 from cable_env.preview import reference_wrench, wind_series
-from cable_env.scenarios import ScenarioLike, resolve_scenario
+from cable_env.scenarios import RandomGustScenarios, Scenario, ScenarioLike
 from cable_env.sim.capacity import capacity_margin
 
 __all__ = [
     "REACH_OFFSET_M",
-    "TRACKS",
     "ScenarioAudit",
     "SeedAudit",
     "assign_track",
@@ -41,7 +40,6 @@ __all__ = [
     "format_audit_table",
 ]
 
-TRACKS = ("tracking", "reaching", "survival")
 REACH_OFFSET_M = 0.01  # a start more than 1 cm off the reference: reaching
 
 
@@ -88,21 +86,28 @@ def assign_track(per_seed: Sequence[SeedAudit], initial_offset_m: float) -> str:
     if not per_seed:
         raise ValueError("assign_track: no seeds audited")
     # A non-finite margin (a wind that blew up) counts as infeasible, never as feasible.
+    tracking, reaching, survival = TRACK_NAMES
     if any(not np.all(np.asarray(s.margin_n) >= 0.0) for s in per_seed):
-        return "survival"
+        return survival
     if initial_offset_m > REACH_OFFSET_M:
-        return "reaching"
-    return "tracking"
+        return reaching
+    return tracking
 
 
-def audit_scenario(scenario: str | Path | ScenarioLike, seeds: Sequence[int]) -> ScenarioAudit:
-    """Audit ``scenario`` (a name, a ``.toml`` path, a scenario or a generator) on ``seeds``.
+def audit_scenario(spec: ScenarioLike, seeds: Sequence[int]) -> ScenarioAudit:
+    """Audit ``spec`` (a scenario or a generator, resolved by the caller) on ``seeds``.
+
+    A name or a path is resolved once at the edge
+    (:func:`cable_env.scenarios.resolve_scenario`), and that object passed down here.
 
     Raises:
-        ValueError: no seeds, a negative or duplicate seed; ``ScenarioError`` for an
-            unknown or malformed scenario.
+        TypeError: ``spec`` is not a scenario object.
+        ValueError: no seeds, a negative or duplicate seed.
     """
-    spec = resolve_scenario(scenario)
+    if not isinstance(spec, (Scenario, RandomGustScenarios)):
+        raise TypeError(
+            f"audit_scenario takes a resolved scenario (resolve_scenario), got {spec!r}"
+        )
     seeds = list(seeds)
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"audit: duplicate seeds in {seeds}")

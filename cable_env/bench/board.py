@@ -9,12 +9,14 @@ learned agents: the caller's policy factory builds every policy.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from typing import Any
 
 from cable_env.bench import cli
 from cable_env.bench.evaluation import evaluate, scenario_hash
+from cable_env.bench.records import PolicyResult
 from cable_env.bench.reporting import leaderboard_doc, run_meta, write_leaderboard
 from cable_env.bench.scoring import BASELINE, REFERENCE, TRACKS
 
@@ -75,31 +77,18 @@ def _ray_grid(address, entries, scenarios, seeds, make_policy, args, audits, bar
 
 
 def _print_ranking(doc: dict[str, Any]) -> None:
-    """The headline of each track that has scenarios, one line per policy."""
-    formats = {
-        "tracking": (
-            ("rmse_ratio_gmean", "RMSE ratio", 1.0, ".3g"),
-            ("tv_ratio_gmean", "TV ratio", 1.0, ".3g"),
-        ),
-        "reaching": (
-            ("reach_time_s", "reach [s]", 1.0, ".3g"),
-            ("rmse_after_reach_m", "RMSE after [mm]", 1000.0, ".3g"),
-        ),
-        "survival": (
-            ("failure_rate", "failures", 1.0, ".2f"),
-            ("max_excursion_m", "max exc. [mm]", 1000.0, ".0f"),
-        ),
-    }
+    """The ranking headlines of each track that has scenarios, one line per policy."""
     for track in TRACKS:
-        if not any(e["track"] == track for e in doc["scenarios"].values()):
+        if not any(e["track"] == track.name for e in doc["scenarios"].values()):
             continue
-        print(f"{track}:")
-        for name in doc["ranking"][track]:
-            entry = doc["policies"][name]["tracks"][track]
+        print(f"{track.name}:")
+        for name in doc["ranking"][track.name]:
+            entry = doc["policies"][name]["tracks"][track.name]
             rank = "-" if entry["rank"] is None else str(entry["rank"])
             cells = "  ".join(
-                f"{label} {'-' if entry[key] is None else format(scale * entry[key], fmt):>8}"
-                for key, label, scale, fmt in formats[track]
+                f"{h.header(short=True)} "
+                f"{'-' if entry[h.key] is None else format(h.scale * entry[h.key], h.fmt):>8}"
+                for h in track.ranking
             )
             print(f"  {rank:>2}  {name:<14}  {cells}")
 
@@ -272,21 +261,12 @@ def merge(args: argparse.Namespace, make_policy: cli.PolicyFactory, names: list[
             f"in {args.out} with --preset {board_preset}"
         )
     results = results_from_leaderboard(board)
-    results[name] = {
-        key: entry[key]
-        for key in ("policy", "scenarios", "per_scenario", "per_seed", "overall", "episodes")
-        if key in entry
-    }
-    results[name]["privileged"] = (
-        _builtin_privileged(make_policy, name)
-        if name in names
-        else bool(entry.get("privileged", False))
+    scored = PolicyResult.from_json(entry)
+    results[name] = dataclasses.replace(
+        scored,
+        meta=None,
+        privileged=_builtin_privileged(make_policy, name) if name in names else scored.privileged,
     )
-    results[name].setdefault(
-        "episodes", sum(int(e.get("episodes", 0)) for e in entry["scenarios"].values())
-    )
-    if entry.get("provenance") is not None:
-        results[name]["provenance"] = entry["provenance"]
     meta = {
         k: v
         for k, v in board["meta"].items()

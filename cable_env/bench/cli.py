@@ -11,6 +11,7 @@ The scenarios and seeds are parsed once per command and handed down.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -20,7 +21,7 @@ from typing import Any
 from cable_env.bench.evaluation import DEFAULT_SEEDS, evaluate, rollout, scenario_hash
 from cable_env.bench.files import check_output_dir, check_output_file
 from cable_env.bench.memory import memory_available as _memory_available
-from cable_env.bench.metrics import aggregate
+from cable_env.bench.records import PolicyResult
 from cable_env.bench.reporting import format_table, plot_scenario, run_meta, write_atomic
 from cable_env.scenarios import (
     DEFAULT_SCENARIO,
@@ -316,27 +317,19 @@ def _audits(scenarios: Sequence[Any], seeds: Sequence[int]) -> dict[str, Any]:
 def _evaluate_policy(
     name, scenarios, seeds, make_policy, model, preset, bar=None, audits=None, parts=None
 ):
-    """One policy on every scenario, in the layout of :func:`evaluate` plus provenance.
+    """One policy on every scenario: the :class:`PolicyResult` with its name and provenance.
 
     ``parts`` maps scenario names to :func:`evaluate` results computed elsewhere (the
     Ray workers of ``--ray``); they are combined exactly as the ones computed here.
     """
-    result: dict[str, Any] = {
-        "policy": name,
-        "scenarios": {},
-        "per_scenario": {},
-        "per_seed": {},
-        "overall": {},
-    }
-    every: list[dict] = []
-    labels: list[str] = []
+    done, privileged, provenance = [], False, None
     for spec in scenarios:
         policy = make_policy(
             name, spec.nominal, spec.plant.dt, model=model, preset=preset, true_params=spec.plant
         )
-        result["privileged"] = bool(getattr(policy, "privileged", False))
+        privileged = bool(getattr(policy, "privileged", False))
         if hasattr(policy, "provenance"):  # a user's controller: where its code came from
-            result["provenance"] = policy.provenance
+            provenance = policy.provenance
         try:
             if parts is not None:
                 part = parts[spec.name]
@@ -348,15 +341,10 @@ def _evaluate_policy(
             if message.startswith(where):
                 raise ValueError(message.replace(where, f"{where} ({name})", 1)) from exc
             raise ValueError(f"{where} ({name}): {message}") from exc
-        for key in ("scenarios", "per_scenario", "per_seed"):
-            result[key].update(part[key])
-        every.extend(part["per_episode"])
-        labels.extend(f"scenario {spec.name!r} seed {s}" for s in seeds)
+        done.extend(part.scenarios)
         if bar is not None:
             bar.update(1)
-    result["overall"] = aggregate(every, labels=labels)
-    result["episodes"] = len(every)
-    return result
+    return PolicyResult.combine(done, policy=name, privileged=privileged, provenance=provenance)
 
 
 def run_evaluate(
@@ -426,16 +414,17 @@ def _run(
         result = _evaluate_policy(
             args.policy, scenarios, seeds, make_policy, args.model, args.preset, bar, audits
         )
-    result["meta"] = run_meta(seeds, {s.name: scenario_hash(s) for s in scenarios})
-    result["meta"]["preset"] = args.preset
-    result["meta"]["wall_time_s"] = round(time.perf_counter() - t0, 1)
+    meta = run_meta(seeds, {s.name: scenario_hash(s) for s in scenarios})
+    meta["preset"] = args.preset
+    meta["wall_time_s"] = round(time.perf_counter() - t0, 1)
+    result = dataclasses.replace(result, meta=meta)
     print(
         f"policy {args.policy} ({args.preset} gains), seeds {' '.join(map(str, seeds))}, "
-        f"{result['episodes']} episodes, {time.perf_counter() - t0:.1f} s"
+        f"{result.episodes} episodes, {time.perf_counter() - t0:.1f} s"
     )
     print(format_table(result))
     if args.json:
-        write_atomic(args.json, json.dumps(result, indent=2) + "\n")
+        write_atomic(args.json, json.dumps(result.to_json(), indent=2) + "\n")
         print(f"wrote {args.json}")
     if args.plot:
         for spec in scenarios:

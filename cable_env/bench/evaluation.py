@@ -29,7 +29,8 @@ from typing import Any
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
-from cable_env.bench.metrics import EpisodeTrace, aggregate, check_finite, episode_metrics
+from cable_env.bench.metrics import EpisodeTrace, check_finite, episode_metrics
+from cable_env.bench.records import PolicyResult, ScenarioResult
 from cable_env.scenarios import ScenarioLike, resolve_scenario
 from cable_env.sim import geometry
 from cable_env.vector_env import CableRobotVectorEnv
@@ -100,11 +101,17 @@ def rollout(
     Raises:
         ValueError: a metric that is still not finite, naming scenario, seed and metric.
     """
+    return _rollout(policy, resolve_scenario(scenario), seeds, record, audit)
+
+
+def _rollout(
+    policy: Any, spec: ScenarioLike, seeds: Sequence[int], record: bool, audit: Any
+) -> Rollout:
+    """:func:`rollout` of a scenario already resolved (the env gets this very object)."""
     seeds = [int(s) for s in seeds]
     n = len(seeds)
     if n == 0:
         raise ValueError("rollout needs at least one seed")
-    spec = resolve_scenario(scenario)
     margins = _audit_margins(audit, seeds, spec.name)
     envs = CableRobotVectorEnv(n, scenario=spec, autoreset_mode=AutoresetMode.DISABLED)
     obs, info = envs.reset(seed=seeds)
@@ -198,24 +205,15 @@ def rollout(
     return Rollout(spec.name, seeds, traces, metrics, steps, record_arrays)
 
 
-def score_episodes(result: Rollout, audit: Any = None) -> dict[str, Any]:
-    """The result entries of one scenario: its description, metrics and per-seed values.
+def score_episodes(result: Rollout, audit: Any = None, digest: str | None = None) -> ScenarioResult:
+    """The :class:`~cable_env.bench.records.ScenarioResult` of a rollout.
 
-    Returns ``{"scenario": {"track", "audit", "episodes", "seeds"} (track and audit None
-    without an audit), "per_scenario": {metric: {"mean", "std", "ci95"}}, "per_seed":
-    {metric: [value per seed]}}``; :func:`evaluate` adds the scenario's hash.
+    ``audit`` gives the scenario's track and audit entry (None without one), ``digest``
+    its :func:`scenario_hash`.
     """
-    labels = [f"scenario {result.scenario!r} seed {s}" for s in result.seeds]
-    return {
-        "scenario": {
-            "track": audit.track if audit is not None else None,
-            "audit": audit.to_json() if audit is not None else None,
-            "episodes": len(result.metrics),
-            "seeds": list(result.seeds),
-        },
-        "per_scenario": aggregate(result.metrics, labels=labels),
-        "per_seed": {k: [m[k] for m in result.metrics] for k in result.metrics[0]},
-    }
+    return ScenarioResult.from_episodes(
+        result.scenario, result.seeds, result.metrics, audit, digest
+    )
 
 
 def evaluate(
@@ -223,8 +221,11 @@ def evaluate(
     scenarios: Sequence[str | Path | ScenarioLike],
     seeds: Sequence[int] = DEFAULT_SEEDS,
     audits: Mapping[str, Any] | None = None,
-) -> dict[str, Any]:
+) -> PolicyResult:
     """Score ``policy`` on each scenario and overall.
+
+    Each scenario is resolved here, once, and that object is what the audit, the rollout
+    and the env are given.
 
     Args:
         policy: batched policy (see module docstring).
@@ -234,30 +235,18 @@ def evaluate(
             missing here is audited now (:func:`cable_env.bench.audit.audit_scenario`).
 
     Returns:
-        ``{"scenarios": {name: {"track", "audit", "episodes", "seeds",
-        "scenario_hash"}}, "per_scenario": {name: {metric: {"mean", "std", "ci95"}}},
-        "per_seed": {name: {metric: [value per seed]}}, "overall": {metric: {...}},
-        "episodes", "per_episode"}``: mean, std and the 95 % bootstrap interval over
-        seeds per scenario, ``overall`` the same pooled over every episode of every
-        scenario, ``per_episode`` the raw dicts.
+        The :class:`~cable_env.bench.records.PolicyResult` (no policy name): per
+        scenario its description, every metric per seed and their mean, std and 95 %
+        bootstrap interval, and ``overall`` the same pooled over every episode.
     """
     from cable_env.bench.audit import audit_scenario
 
-    out: dict[str, Any] = {"scenarios": {}, "per_scenario": {}, "per_seed": {}, "overall": {}}
-    every, labels = [], []
+    parts = []
     for item in scenarios:
         spec = resolve_scenario(item)
         audit = (audits or {}).get(spec.name)
         if audit is None:
             audit = audit_scenario(spec, seeds)
-        result = rollout(policy, spec, seeds, audit=audit)
-        part = score_episodes(result, audit)
-        out["scenarios"][spec.name] = {**part["scenario"], "scenario_hash": scenario_hash(spec)}
-        out["per_scenario"][spec.name] = part["per_scenario"]
-        out["per_seed"][spec.name] = part["per_seed"]
-        every.extend(result.metrics)
-        labels.extend(f"scenario {spec.name!r} seed {s}" for s in result.seeds)
-    out["overall"] = aggregate(every, labels=labels)
-    out["episodes"] = len(every)
-    out["per_episode"] = every
-    return out
+        done = _rollout(policy, spec, seeds, record=False, audit=audit)
+        parts.append(score_episodes(done, audit, scenario_hash(spec)))
+    return PolicyResult.combine(parts)

@@ -35,8 +35,8 @@ the 5 cm band after which ‖e‖ stays in it) and ``rmse_after_reach_m``; survi
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -44,8 +44,11 @@ __all__ = [
     "HF_CUTOFF_HZ",
     "METRICS",
     "RECOVERY_BAND_M",
+    "REPORTS",
     "SETTLING_BAND_M",
+    "Episode",
     "EpisodeTrace",
+    "Metric",
     "aggregate",
     "check_finite",
     "episode_metrics",
@@ -59,39 +62,6 @@ SETTLING_BAND_M = 0.05  # settled (reached) once ‖e‖ stays within 5 cm to th
 RECOVERY_BAND_M = 0.10  # survival: beyond 10 cm counts as lost, back within as recovered
 HF_CUTOFF_HZ = 5.0  # tension power above this counts as chattering
 SATURATION_TOL_N = 1e-6
-
-# name -> (unit, description); the order is the order of tables and files.
-METRICS = {
-    "rmse_m": ("m", "RMS of ‖q − q_d‖"),
-    "rmse_x_m": ("m", "RMS of the x error"),
-    "rmse_y_m": ("m", "RMS of the y error"),
-    "rmse_z_m": ("m", "RMS of the z error"),
-    "max_error_m": ("m", "largest ‖q − q_d‖ (the survival track's max excursion)"),
-    "iae_m_s": ("m·s", "∫‖e‖ dt"),
-    "itae_m_s2": ("m·s²", "∫ t ‖e‖ dt"),
-    "vel_rmse_m_s": ("m/s", "RMS of ‖q̇ − q̇_d‖"),
-    "settling_time_s": (
-        "s",
-        f"first time after which ‖e‖ ≤ {SETTLING_BAND_M} m to the end (the reach time)",
-    ),
-    "rmse_after_reach_m": ("m", "RMS of ‖e‖ after the settling time (whole episode if never)"),
-    "time_beyond_10cm_s": ("s", f"time with ‖e‖ > {RECOVERY_BAND_M} m"),
-    "recovery_time_s": (
-        "s",
-        f"from the end of the last negative-margin stretch until ‖e‖ ≤ {RECOVERY_BAND_M} m "
-        "for good (censored at the end)",
-    ),
-    "tension_tv_n_per_s": ("N/s", "Σ_k Σ_cables |ΔT_cmd| / duration (chattering)"),
-    "tension_hf_fraction": ("1", f"share of commanded-tension power above {HF_CUTOFF_HZ} Hz"),
-    "tension_min_n": ("N", "smallest applied tension"),
-    "tension_max_n": ("N", "largest applied tension"),
-    "saturation_fraction": ("1", "share of tension commands at a bound"),
-    "infeasible_fraction": ("1", "share of steps whose reference wrench margin is < 0 (physics)"),
-    "clipped_fraction": ("1", "share of steps the controller's demand was clipped (saturated)"),
-    "cable_energy_j": ("J", "∫ Σ_k |T_k L̇_k| dt"),
-    "failure_rate": ("1", "episode terminated early (left the frame, fell, strayed 2 m, blew up)"),
-    "return": ("1", "sum of rewards"),
-}
 
 
 @dataclass(frozen=True, eq=False)  # arrays: compared by identity
@@ -236,50 +206,181 @@ def finite_trace(tr: EpisodeTrace) -> EpisodeTrace:
     return replace(tr, failed=True, **changed)
 
 
+@dataclass(frozen=True, eq=False)  # arrays: compared by identity
+class Episode:
+    """What the metrics of one episode are computed from (built by :func:`episode_metrics`).
+
+    ``error``, ``velocity_error`` and ``margin`` cover the scored steps (a failed
+    episode's last values held to the scenario's end); ``trace`` is the finite trace of
+    the steps lived.
+    """
+
+    trace: EpisodeTrace
+    lived: int  # steps lived
+    error: np.ndarray  # (scored, 3) m
+    velocity_error: np.ndarray  # (scored, 3) m/s
+    margin: np.ndarray  # (scored,) reference capacity margin, N
+    t: np.ndarray  # (scored,) t_k = k dt, s
+    norm: np.ndarray  # (scored,) ‖e‖, m
+    cmd: np.ndarray  # (lived + 1, 4) commands, the one in force before step 1 first, N
+    at_bound: np.ndarray  # (lived, 4) bool, a command at a cable bound
+
+    @property
+    def dt(self) -> float:
+        return self.trace.dt
+
+    @property
+    def duration(self) -> float:  # s lived
+        return self.lived * self.trace.dt
+
+
+REPORTS = ("console", "markdown", "csv")  # the views a metric can ask to appear in
+
+
+@dataclass(frozen=True)
+class Metric:
+    """One per-episode metric: everything the evaluator and every report know of it.
+
+    Every metric is in the JSON results (``per_scenario`` and ``per_seed``, under
+    ``key``); ``reports`` adds it to the console table (a column), the Markdown
+    leaderboard (a per-scenario table) and the CSV (a column per scenario). A track's
+    headline that summarises a metric names it (:data:`cable_env.bench.scoring.TRACKS`).
+    """
+
+    key: str  # the JSON name, with its SI unit as suffix
+    unit: str  # SI unit ("1": dimensionless)
+    description: str
+    compute: Callable[[Episode], float] = field(repr=False)
+    label: str = ""  # short name: console column, CSV/Markdown header (default: key)
+    title: str = ""  # long name: Markdown section heading (default: label)
+    display_unit: str = ""  # unit shown in reports (default: ``unit``)
+    scale: float = 1.0  # SI value × scale = the value in ``display_unit``
+    fmt: str = ".3f"  # format of a displayed value (Markdown)
+    better: str | None = "lower"  # "lower", "higher" or None (a property, not a score)
+    reports: frozenset[str] = frozenset()
+
+    def __post_init__(self) -> None:
+        if self.better not in ("lower", "higher", None):
+            raise ValueError(f"metric {self.key}: better is 'lower', 'higher' or None")
+        unknown = set(self.reports) - set(REPORTS)
+        if unknown:
+            raise ValueError(f"metric {self.key}: unknown report {sorted(unknown)[0]!r}")
+
+    @property
+    def shown_unit(self) -> str:
+        return self.display_unit or self.unit
+
+    def header(self, long: bool = False) -> str:
+        """``label [unit]`` (``title [unit]`` if ``long``); no brackets for a pure number."""
+        name = (self.title or self.label or self.key) if long else (self.label or self.key)
+        return name if self.shown_unit == "1" else f"{name} [{self.shown_unit}]"
+
+    def shows_in(self, report: str) -> bool:
+        return report in self.reports
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(x**2)))
+
+
+def _recovery(e: Episode) -> float:
+    failed_at = (e.lived - 1) * e.dt if e.trace.failed else None
+    return recovery_time(e.norm, e.margin, e.dt, failed_at=failed_at)
+
+
+_CONSOLE_MD_CSV = frozenset(REPORTS)
+_CONSOLE = frozenset({"console"})
+_CONSOLE_MD = frozenset({"console", "markdown"})
+_MM = {"display_unit": "mm", "scale": 1000.0}
+
+# The metrics, in the order of tables and files. Adding one is one entry here.
+METRICS: dict[str, Metric] = {
+    m.key: m
+    for m in (
+        Metric("rmse_m", "m", "RMS of ‖q − q_d‖", lambda e: _rms(e.norm),
+               label="RMSE", fmt=".1f", reports=_CONSOLE_MD_CSV, **_MM),
+        Metric("rmse_x_m", "m", "RMS of the x error", lambda e: _rms(e.error[:, 0]),
+               label="RMSE x", **_MM),
+        Metric("rmse_y_m", "m", "RMS of the y error", lambda e: _rms(e.error[:, 1]),
+               label="RMSE y", **_MM),
+        Metric("rmse_z_m", "m", "RMS of the z error", lambda e: _rms(e.error[:, 2]),
+               label="RMSE z", **_MM),
+        Metric("max_error_m", "m", "largest ‖q − q_d‖ (the survival track's max excursion)",
+               lambda e: float(e.norm.max()),
+               label="max err", title="Max error", fmt=".0f", reports=_CONSOLE_MD, **_MM),
+        Metric("iae_m_s", "m·s", "∫‖e‖ dt", lambda e: float(e.norm.sum() * e.dt), label="IAE"),
+        Metric("itae_m_s2", "m·s²", "∫ t ‖e‖ dt", lambda e: float((e.t * e.norm).sum() * e.dt),
+               label="ITAE"),
+        Metric("vel_rmse_m_s", "m/s", "RMS of ‖q̇ − q̇_d‖",
+               lambda e: float(np.sqrt(np.mean(np.sum(e.velocity_error**2, axis=1)))),
+               label="vel RMSE", display_unit="mm/s", scale=1000.0, fmt=".1f",
+               reports=_CONSOLE),
+        Metric("settling_time_s", "s",
+               f"first time after which ‖e‖ ≤ {SETTLING_BAND_M} m to the end (the reach time)",
+               lambda e: settling_time(e.norm, e.dt), label="settling time"),
+        Metric("rmse_after_reach_m", "m", "RMS of ‖e‖ after the settling time "
+               "(whole episode if never)", lambda e: rmse_after_reach(e.norm),
+               label="RMSE after reach", **_MM),
+        Metric("time_beyond_10cm_s", "s", f"time with ‖e‖ > {RECOVERY_BAND_M} m",
+               lambda e: float(np.count_nonzero(e.norm > RECOVERY_BAND_M) * e.dt),
+               label="time beyond 10 cm", fmt=".2f"),
+        Metric("recovery_time_s", "s",
+               f"from the end of the last negative-margin stretch until ‖e‖ ≤ "
+               f"{RECOVERY_BAND_M} m for good (censored at the end)", _recovery,
+               label="recovery time", fmt=".2f"),
+        Metric("tension_tv_n_per_s", "N/s", "Σ_k Σ_cables |ΔT_cmd| / duration (chattering)",
+               lambda e: float(np.abs(np.diff(e.cmd, axis=0)).sum() / e.duration),
+               label="TV", title="Tension total variation", fmt=".0f",
+               reports=_CONSOLE_MD_CSV),
+        Metric("tension_hf_fraction", "1", f"share of commanded-tension power above "
+               f"{HF_CUTOFF_HZ} Hz", lambda e: high_frequency_fraction(e.trace.tensions_cmd, e.dt),
+               label=f"HF >{HF_CUTOFF_HZ:g} Hz", reports=_CONSOLE),
+        Metric("tension_min_n", "N", "smallest applied tension",
+               lambda e: float(e.trace.tensions.min()), label="min tension", better=None),
+        Metric("tension_max_n", "N", "largest applied tension",
+               lambda e: float(e.trace.tensions.max()), label="max tension", better=None),
+        Metric("saturation_fraction", "1", "share of tension commands at a bound",
+               lambda e: float(e.at_bound.mean()), label="at a bound"),
+        Metric("infeasible_fraction", "1", "share of steps whose reference wrench margin is "
+               "< 0 (physics)", lambda e: float(np.mean(~(e.margin[: e.lived] >= 0.0))),
+               label="infeasible", better=None, reports=_CONSOLE),
+        Metric("clipped_fraction", "1", "share of steps the controller's demand was clipped "
+               "(saturated)", lambda e: float(np.mean(np.asarray(e.trace.saturated, dtype=bool))),
+               label="clipped", reports=_CONSOLE),
+        Metric("cable_energy_j", "J", "∫ Σ_k |T_k L̇_k| dt",
+               lambda e: float(np.abs(e.trace.tensions * e.trace.length_rates).sum() * e.dt),
+               label="cable energy"),
+        Metric("failure_rate", "1", "episode terminated early (left the frame, fell, strayed "
+               "2 m, blew up)", lambda e: float(e.trace.failed),
+               label="failures", title="Failure rate", fmt=".2f", reports=_CONSOLE_MD),
+        Metric("return", "1", "sum of rewards", lambda e: float(e.trace.rewards.sum()),
+               label="return", better="higher"),
+    )
+}  # fmt: skip
+
+
 def episode_metrics(tr: EpisodeTrace) -> dict[str, float]:
-    """All metrics of :data:`METRICS` for one episode (after :func:`finite_trace`)."""
+    """Every metric of :data:`METRICS` for one episode (after :func:`finite_trace`)."""
     tr = finite_trace(tr)
-    dt = tr.dt
     lived = len(tr.error)
-    duration = lived * dt
     scored = max(tr.total_steps, lived) if tr.failed else lived
     error = _held(tr.error, scored)
-    velocity_error = _held(tr.velocity_error, scored)
     # The audit's margin covers the whole scenario; the env's covers the steps lived, and
     # is held like the error when the episode ended early.
     margin = _held(np.asarray(tr.reference_margin, dtype=float), scored)[:scored]
-    t = dt * np.arange(1, scored + 1)
-    norm = np.linalg.norm(error, axis=1)
-    cmd = np.vstack([tr.previous_cmd[None], tr.tensions_cmd])
-    at_bound = (tr.tensions_cmd <= tr.tension_min + SATURATION_TOL_N) | (
-        tr.tensions_cmd >= tr.tension_max - SATURATION_TOL_N
+    episode = Episode(
+        trace=tr,
+        lived=lived,
+        error=error,
+        velocity_error=_held(tr.velocity_error, scored),
+        margin=margin,
+        t=tr.dt * np.arange(1, scored + 1),
+        norm=np.linalg.norm(error, axis=1),
+        cmd=np.vstack([tr.previous_cmd[None], tr.tensions_cmd]),
+        at_bound=(tr.tensions_cmd <= tr.tension_min + SATURATION_TOL_N)
+        | (tr.tensions_cmd >= tr.tension_max - SATURATION_TOL_N),
     )
-    return {
-        "rmse_m": float(np.sqrt(np.mean(norm**2))),
-        "rmse_x_m": float(np.sqrt(np.mean(error[:, 0] ** 2))),
-        "rmse_y_m": float(np.sqrt(np.mean(error[:, 1] ** 2))),
-        "rmse_z_m": float(np.sqrt(np.mean(error[:, 2] ** 2))),
-        "max_error_m": float(norm.max()),
-        "iae_m_s": float(norm.sum() * dt),
-        "itae_m_s2": float((t * norm).sum() * dt),
-        "vel_rmse_m_s": float(np.sqrt(np.mean(np.sum(velocity_error**2, axis=1)))),
-        "settling_time_s": settling_time(norm, dt),
-        "rmse_after_reach_m": rmse_after_reach(norm),
-        "time_beyond_10cm_s": float(np.count_nonzero(norm > RECOVERY_BAND_M) * dt),
-        "recovery_time_s": recovery_time(
-            norm, margin, dt, failed_at=(lived - 1) * dt if tr.failed else None
-        ),
-        "tension_tv_n_per_s": float(np.abs(np.diff(cmd, axis=0)).sum() / duration),
-        "tension_hf_fraction": high_frequency_fraction(tr.tensions_cmd, dt),
-        "tension_min_n": float(tr.tensions.min()),
-        "tension_max_n": float(tr.tensions.max()),
-        "saturation_fraction": float(at_bound.mean()),
-        "infeasible_fraction": float(np.mean(~(margin[:lived] >= 0.0))),
-        "clipped_fraction": float(np.mean(np.asarray(tr.saturated, dtype=bool))),
-        "cable_energy_j": float(np.abs(tr.tensions * tr.length_rates).sum() * dt),
-        "failure_rate": float(tr.failed),
-        "return": float(tr.rewards.sum()),
-    }
+    return {key: m.compute(episode) for key, m in METRICS.items()}
 
 
 def check_finite(metrics: Mapping[str, float], scenario: str, seed: int) -> None:

@@ -22,8 +22,9 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from cable_env.bench import files, scoring
+from cable_env.bench import files, metrics, scoring
 from cable_env.bench.figures import plot_pareto, plot_scenario
+from cable_env.bench.records import PolicyResult
 
 __all__ = [
     "format_table",
@@ -36,17 +37,6 @@ __all__ = [
     "write_leaderboard",
 ]
 
-# Columns of the stdout table and the leaderboard: metric, header, scale.
-TABLE_COLUMNS = (
-    ("rmse_m", "RMSE [mm]", 1000.0),
-    ("max_error_m", "max err [mm]", 1000.0),
-    ("vel_rmse_m_s", "vel RMSE [mm/s]", 1000.0),
-    ("tension_tv_n_per_s", "TV [N/s]", 1.0),
-    ("tension_hf_fraction", "HF >5 Hz", 1.0),
-    ("infeasible_fraction", "infeasible", 1.0),
-    ("clipped_fraction", "clipped", 1.0),
-    ("failure_rate", "failures", 1.0),
-)
 PACKAGES = ("numpy", "scipy", "numba", "gymnasium", "stable-baselines3", "torch", "matplotlib")
 
 
@@ -106,27 +96,31 @@ def _aligned(headers: list[str], rows: list[list[str]]) -> str:
     return "\n".join([line(headers), "  ".join("-" * w for w in widths), *map(line, rows)])
 
 
-def format_table(result: Mapping[str, Any]) -> str:
+def shown(report: str) -> list[metrics.Metric]:
+    """The metrics of :data:`cable_env.bench.metrics.METRICS` that ``report`` shows."""
+    return [m for m in metrics.METRICS.values() if m.shows_in(report)]
+
+
+def format_table(result: PolicyResult) -> str:
     """Plain-text table of one policy's result: a row per scenario and the overall row."""
-    headers = ["scenario", "track", *[h for _, h, _ in TABLE_COLUMNS]]
+    columns = shown("console")
+    headers = ["scenario", "track", *[m.header() for m in columns]]
     rows = []
-    for name, stats in result["per_scenario"].items():
-        track = result["scenarios"][name].get("track") or "-"
-        rows.append([name, track, *[_cell(stats[m], s) for m, _, s in TABLE_COLUMNS]])
-    rows.append(["overall", "", *[_cell(result["overall"][m], s) for m, _, s in TABLE_COLUMNS]])
+    for part in result.scenarios:
+        cells = [_cell(part.summary[m.key], m.scale) for m in columns]
+        rows.append([part.name, part.track or "-", *cells])
+    rows.append(["overall", "", *[_cell(result.overall[m.key], m.scale) for m in columns]])
     return _aligned(headers, rows)
 
 
 # ------------------------------------------------------------------ leaderboard
 def leaderboard_doc(
-    results: Mapping[str, Mapping[str, Any]], meta: Mapping[str, Any], seed: int = 0
+    results: Mapping[str, PolicyResult], meta: Mapping[str, Any], seed: int = 0
 ) -> dict[str, Any]:
     """The leaderboard's data (the ``leaderboard.json`` layout of ``DESIGN.md`` §9).
 
     Args:
-        results: ``{policy: result}``, each result in the layout of
-            :func:`cable_env.bench.evaluation.evaluate` plus ``privileged`` (and
-            ``provenance`` for a user's policy), all on the same scenarios and seeds.
+        results: ``{policy: result}``, all on the same scenarios and seeds.
         meta: provenance (:func:`run_meta` plus wall time and the like).
         seed: of the bootstrap intervals.
 
@@ -142,34 +136,37 @@ def leaderboard_doc(
     if not results:
         raise ValueError("the leaderboard needs at least one policy")
     first_name, first = next(iter(results.items()))
-    scenarios = {name: dict(entry) for name, entry in first["scenarios"].items()}
+    scenarios = first.describe()
+
+    def layout(res: PolicyResult) -> dict[str, tuple[Any, list[int]]]:
+        return {s.name: (s.track, list(s.seeds)) for s in res.scenarios}
+
     for policy, res in results.items():
-        same = {n: (e["track"], e["seeds"]) for n, e in res["scenarios"].items()}
-        if same != {n: (e["track"], e["seeds"]) for n, e in scenarios.items()}:
+        if layout(res) != layout(first):
             raise ValueError(
                 f"policy {policy!r} was scored on other scenarios, tracks or seeds "
                 f"than {first_name!r}"
             )
-    privileged = {p: bool(r.get("privileged", False)) for p, r in results.items()}
+    privileged = {p: r.privileged for p, r in results.items()}
     tracks = scoring.track_scores(
-        {p: r["per_seed"] for p, r in results.items()},
-        {n: e["track"] for n, e in scenarios.items()},
+        {p: r.per_seed() for p, r in results.items()},
+        {s.name: s.track for s in first.scenarios},
         privileged,
         seed=seed,
-        seeds={p: {n: e["seeds"] for n, e in r["scenarios"].items()} for p, r in results.items()},
+        seeds={p: {s.name: list(s.seeds) for s in r.scenarios} for p, r in results.items()},
     )
     policies = {}
     for p, res in results.items():
         policies[p] = {
-            "privileged": privileged[p],
-            "provenance": res.get("provenance"),
+            "privileged": res.privileged,
+            "provenance": res.provenance,
             "tracks": tracks[p],
-            "per_scenario": res["per_scenario"],
-            "per_seed": res["per_seed"],
-            "overall": res["overall"],
-            "episodes": res["episodes"],
+            "per_scenario": res.per_scenario(),
+            "per_seed": res.per_seed(),
+            "overall": res.overall,
+            "episodes": res.episodes,
         }
-    ranking = {t: _ordered(policies, t) for t in scoring.TRACKS}
+    ranking = {t: _ordered(policies, t) for t in scoring.TRACK_NAMES}
     doc_meta = {
         **dict(meta),
         "reference": scoring.REFERENCE,
@@ -179,22 +176,12 @@ def leaderboard_doc(
     return {"meta": doc_meta, "scenarios": scenarios, "policies": policies, "ranking": ranking}
 
 
-def results_from_leaderboard(doc: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+def results_from_leaderboard(doc: Mapping[str, Any]) -> dict[str, PolicyResult]:
     """The per-policy results a ``leaderboard.json`` was made from (to extend or merge it)."""
-    out = {}
-    for p, entry in doc["policies"].items():
-        out[p] = {
-            "policy": p,
-            "privileged": entry["privileged"],
-            "scenarios": {n: dict(e) for n, e in doc["scenarios"].items()},
-            "per_scenario": entry["per_scenario"],
-            "per_seed": entry["per_seed"],
-            "overall": entry["overall"],
-            "episodes": entry["episodes"],
-        }
-        if entry.get("provenance") is not None:
-            out[p]["provenance"] = entry["provenance"]
-    return out
+    return {
+        p: PolicyResult.from_json({**entry, "policy": p, "scenarios": doc["scenarios"]})
+        for p, entry in doc["policies"].items()
+    }
 
 
 def _ordered(policies: Mapping[str, Mapping[str, Any]], track: str) -> list[str]:
@@ -217,62 +204,14 @@ def _with_ci(x: float | None, ci: Sequence[float] | None, fmt: str, scale: float
     return f"{_num(x, fmt, scale)} ({_num(ci[0], fmt, scale)}–{_num(ci[1], fmt, scale)})"
 
 
-# Markdown and CSV columns per track: header, key, key of its 95 % interval, format, scale.
-MD_COLUMNS = {
-    "tracking": (
-        ("RMSE ratio to msmc (95 % CI)", "rmse_ratio_gmean", "rmse_ratio_ci95", "#.3g", 1.0),
-        ("TV ratio to msmc (95 % CI)", "tv_ratio_gmean", "tv_ratio_ci95", "#.3g", 1.0),
-        ("score IQM (95 % CI)", "score_iqm", "score_iqm_ci95", ".1f", 1.0),
-        (
-            "P(better than msmc) (95 % CI)",
-            "prob_improvement",
-            "prob_improvement_ci95",
-            ".2f",
-            1.0,
-        ),
-    ),
-    "reaching": (
-        ("reach time [s] (95 % CI)", "reach_time_s", "reach_time_s_ci95", "#.3g", 1.0),
-        (
-            "RMSE after reach [mm] (95 % CI)",
-            "rmse_after_reach_m",
-            "rmse_after_reach_m_ci95",
-            "#.3g",
-            1000.0,
-        ),
-    ),
-    "survival": (
-        ("failure rate (95 % CI)", "failure_rate", "failure_rate_ci95", ".2f", 1.0),
-        ("max excursion [mm] (95 % CI)", "max_excursion_m", "max_excursion_m_ci95", ".0f", 1000.0),
-        (
-            "time beyond 10 cm [s] (95 % CI)",
-            "time_beyond_10cm_s",
-            "time_beyond_10cm_s_ci95",
-            ".2f",
-            1.0,
-        ),
-        ("recovery time [s] (95 % CI)", "recovery_time_s", "recovery_time_s_ci95", ".2f", 1.0),
-    ),
-}
-TRACK_TITLES = {
-    "tracking": "Tracking track: feasible references, starting on them. Headline: the "
-    "geometric mean over (scenario, seed) of the RMSE ratio to msmc on the same seed",
-    "reaching": "Reaching track: feasible references, starting off them. Headline: the "
-    "reach time (into 5 cm for good), then the RMSE after it",
-    "survival": "Survival track: some seed's reference needs more than the cables can give. "
-    "Headline: the failure rate, then the max excursion",
-}
-
-
-def _markdown(doc: Mapping[str, Any]) -> str:
+def _intro(doc: Mapping[str, Any]) -> str:
     meta, scenarios, policies = doc["meta"], doc["scenarios"], doc["policies"]
-    out = io.StringIO()
     seeds = " ".join(str(s) for s in meta["seeds"])
     counts = ", ".join(
-        f"{sum(e['track'] == t for e in scenarios.values())} {t}" for t in scoring.TRACKS
+        f"{sum(e['track'] == t for e in scenarios.values())} {t}" for t in scoring.TRACK_NAMES
     )
     episodes = next(iter(policies.values()))["episodes"]
-    out.write(
+    return (
         f"{len(scenarios)} scenarios ({counts}), seeds {seeds}, {episodes} episodes per "
         f"policy, {meta.get('preset', 'tuned')} gains; git {str(meta['git_sha'])[:10]}. "
         "Tracks are assigned by the audit of each scenario (below), never by hand; "
@@ -280,72 +219,77 @@ def _markdown(doc: Mapping[str, Any]) -> str:
         "scenario). Ranks: by the first column; values equal to three significant digits "
         "are ordered by the second column, and policies equal in both share a rank.\n"
     )
-    privileged_any = any(p["privileged"] for p in policies.values())
-    for track in scoring.TRACKS:
-        names = [s for s, e in scenarios.items() if e["track"] == track]
-        out.write(f"\n## {TRACK_TITLES[track]}\n\n")
-        if not names:
-            out.write("No scenario of this run is in this track.\n")
-            continue
-        out.write(f"Scenarios: {', '.join(names)}.\n\n")
-        columns = MD_COLUMNS[track]
-        out.write("| rank | policy | " + " | ".join(c[0] for c in columns) + " |\n")
-        out.write("|---:|---|" + "---:|" * len(columns) + "\n")
-        for p in doc["ranking"][track]:
-            entry = policies[p]["tracks"][track]
-            cells = [_with_ci(entry[k], entry[c], f, s) for _, k, c, f, s in columns]
-            rank = "—" if entry["rank"] is None else str(entry["rank"])
-            marker = " †" if policies[p]["privileged"] else ""
-            out.write(f"| {rank} | {p}{marker} | " + " | ".join(cells) + " |\n")
-        if track == "tracking":
-            out.write(
-                "\nscore: 100 (RMSE_smc − RMSE) / (RMSE_smc − RMSE of the best privileged "
-                "policy), per (scenario, seed), interquartile mean. P(better than msmc): per "
-                "scenario the chance that a random episode beats a random msmc episode on "
-                "RMSE (ties ½), averaged over scenarios. Figure: `pareto.png`.\n"
-            )
-    if privileged_any:
-        out.write(
-            "\n† privileged: reads the true wind force (or the true plant), an upper bound "
-            "rather than a controller.\n"
-        )
-    out.write("\n## Audit: the reference's capacity margin (no controller involved)\n\n")
-    out.write("| scenario | track | min margin [N] | infeasible fraction |\n")
-    out.write("|---|---|---:|---:|\n")
-    for name, e in scenarios.items():
+
+
+def _track_section(doc: Mapping[str, Any], track: scoring.Track) -> str:
+    names = [s for s, e in doc["scenarios"].items() if e["track"] == track.name]
+    out = f"\n## {track.title}\n\n"
+    if not names:
+        return out + "No scenario of this run is in this track.\n"
+    out += f"Scenarios: {', '.join(names)}.\n\n"
+    heads = [f"{h.header()} (95 % CI)" for h in track.headlines]
+    out += "| rank | policy | " + " | ".join(heads) + " |\n"
+    out += "|---:|---|" + "---:|" * len(heads) + "\n"
+    for p in doc["ranking"][track.name]:
+        entry = doc["policies"][p]["tracks"][track.name]
+        cells = [_with_ci(entry[h.key], entry[h.ci_key], h.fmt, h.scale) for h in track.headlines]
+        rank = "—" if entry["rank"] is None else str(entry["rank"])
+        marker = " †" if doc["policies"][p]["privileged"] else ""
+        out += f"| {rank} | {p}{marker} | " + " | ".join(cells) + " |\n"
+    return out + (f"\n{track.note}\n" if track.note else "")
+
+
+def _audit_section(doc: Mapping[str, Any]) -> str:
+    out = "\n## Audit: the reference's capacity margin (no controller involved)\n\n"
+    out += "| scenario | track | min margin [N] | infeasible fraction |\n"
+    out += "|---|---|---:|---:|\n"
+    for name, e in doc["scenarios"].items():
         a = e["audit"]
-        out.write(
+        out += (
             f"| {name} | {e['track']} | {a['min_margin_n']:.1f} "
             f"| {a['infeasible_fraction']:.3f} |\n"
         )
-    order = doc["ranking"]["tracking"]
-    for title, metric, scale, digits in (
-        ("RMSE [mm]", "rmse_m", 1000.0, 1),
-        ("Tension total variation [N/s]", "tension_tv_n_per_s", 1.0, 0),
-        ("Max error [mm]", "max_error_m", 1000.0, 0),
-        ("Failure rate", "failure_rate", 1.0, 2),
-    ):
-        out.write(f"\n## {title} per scenario (mean over seeds)\n\n")
-        out.write("| scenario | track | " + " | ".join(order) + " |\n")
-        out.write("|---|---|" + "---:|" * len(order) + "\n")
-        for name, e in scenarios.items():
-            cells = " | ".join(
-                f"{scale * policies[p]['per_scenario'][name][metric]['mean']:.{digits}f}"
-                for p in order
-            )
-            out.write(f"| {name} | {e['track']} | {cells} |\n")
-    return out.getvalue()
+    return out
+
+
+def _metric_section(doc: Mapping[str, Any], metric: metrics.Metric) -> str:
+    order = doc["ranking"][scoring.TRACK_NAMES[0]]
+    out = f"\n## {metric.header(long=True)} per scenario (mean over seeds)\n\n"
+    out += "| scenario | track | " + " | ".join(order) + " |\n"
+    out += "|---|---|" + "---:|" * len(order) + "\n"
+    for name, e in doc["scenarios"].items():
+        cells = " | ".join(
+            format(metric.scale * doc["policies"][p]["per_scenario"][name][metric.key]["mean"],
+                   metric.fmt)
+            for p in order
+        )  # fmt: skip
+        out += f"| {name} | {e['track']} | {cells} |\n"
+    return out
+
+
+def _markdown(doc: Mapping[str, Any]) -> str:
+    out = [_intro(doc), *(_track_section(doc, t) for t in scoring.TRACKS)]
+    if any(p["privileged"] for p in doc["policies"].values()):
+        out.append(
+            "\n† privileged: reads the true wind force (or the true plant), an upper bound "
+            "rather than a controller.\n"
+        )
+    out.append(_audit_section(doc))
+    out += [_metric_section(doc, m) for m in shown("markdown")]
+    return "".join(out)
 
 
 def csv_fields(doc: Mapping[str, Any]) -> list[str]:
-    """Columns of ``leaderboard.csv``: per track its rank, headlines and their intervals."""
+    """Columns of ``leaderboard.csv``: per track its rank, headlines and their intervals,
+    then each CSV metric's mean per scenario."""
     fields = ["policy", "privileged"]
-    for track, columns in MD_COLUMNS.items():
-        fields.append(f"{track}.rank")
-        for _, key, _, _, _ in columns:
-            fields += [f"{track}.{key}", f"{track}.{key}.lo", f"{track}.{key}.hi"]
-    fields += [f"rmse_m[{s}]" for s in doc["scenarios"]]
-    fields += [f"tension_tv_n_per_s[{s}]" for s in doc["scenarios"]]
+    for track in scoring.TRACKS:
+        fields.append(f"{track.name}.rank")
+        for h in track.headlines:
+            key = f"{track.name}.{h.key}"
+            fields += [key, f"{key}.lo", f"{key}.hi"]
+    for m in shown("csv"):
+        fields += [f"{m.key}[{s}]" for s in doc["scenarios"]]
     return fields
 
 
@@ -357,26 +301,24 @@ def _csv(doc: Mapping[str, Any]) -> str:
     def value(x: Any) -> str:
         return "" if x is None else repr(float(x))
 
-    for p in doc["ranking"]["tracking"]:
+    for p in doc["ranking"][scoring.TRACK_NAMES[0]]:
         entry = doc["policies"][p]
         row = [p, str(entry["privileged"]).lower()]
-        for track, columns in MD_COLUMNS.items():
-            t = entry["tracks"][track]
+        for track in scoring.TRACKS:
+            t = entry["tracks"][track.name]
             row.append("" if t["rank"] is None else str(t["rank"]))
-            for _, key, ci_key, _, _ in columns:
-                ci = t[ci_key] or (None, None)
-                row += [value(t[key]), value(ci[0]), value(ci[1])]
-        row += [value(entry["per_scenario"][s]["rmse_m"]["mean"]) for s in doc["scenarios"]]
-        row += [
-            value(entry["per_scenario"][s]["tension_tv_n_per_s"]["mean"]) for s in doc["scenarios"]
-        ]
+            for h in track.headlines:
+                ci = t[h.ci_key] or (None, None)
+                row += [value(t[h.key]), value(ci[0]), value(ci[1])]
+        for m in shown("csv"):
+            row += [value(entry["per_scenario"][s][m.key]["mean"]) for s in doc["scenarios"]]
         writer.writerow(row)
     return out.getvalue()
 
 
 def write_leaderboard(
     out_dir: str | Path,
-    results: Mapping[str, Mapping[str, Any]],
+    results: Mapping[str, PolicyResult],
     meta: Mapping[str, Any],
     *,
     doc: Mapping[str, Any] | None = None,

@@ -39,15 +39,21 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from scipy import stats
 
+from cable_env.bench.metrics import METRICS
+
 __all__ = [
     "BASELINE",
     "REFERENCE",
     "TRACKS",
+    "TRACK_NAMES",
+    "Headline",
+    "Track",
     "gmean",
     "iqm",
     "leave_one_out",
@@ -60,7 +66,6 @@ __all__ = [
     "track_scores",
 ]
 
-TRACKS = ("tracking", "reaching", "survival")
 REFERENCE = "msmc"  # ratios and the probability of improvement are against this policy
 BASELINE = "smc"  # score 0 of the normalised score (the paper's classical comparison)
 RESAMPLES = 2000
@@ -73,6 +78,117 @@ RANK_DIGITS = 3  # significant digits of a headline in the tables; equal there =
 MIN_SCORE_SPAN = 0.05
 
 Strata = Sequence[np.ndarray]  # one array per scenario, seeds on axis 0
+
+
+# ------------------------------------------------------------ the declaration
+@dataclass(frozen=True)
+class Headline:
+    """One headline of a track: a value per policy, with its 95 % interval.
+
+    ``key`` is its JSON name in ``tracks[track]``, ``ci_key`` its interval's.
+    A headline that summarises a per-episode metric names it in ``metric`` (its value is
+    the mean over the track's scenarios of each scenario's mean) and takes the metric's
+    display unit, scale and direction; the tracking headlines are the aggregates of
+    :func:`_tracking` (``metric`` None).
+    """
+
+    key: str
+    label: str  # Markdown and CSV header, without the unit
+    short: str  # console
+    fmt: str = "#.3g"
+    metric: str | None = None
+    better: str | None = None  # default: the metric's ("lower" without one)
+    interval: str = ""  # JSON name of the 95 % interval (default: ``key + "_ci95"``)
+
+    @property
+    def ci_key(self) -> str:
+        return self.interval or f"{self.key}_ci95"
+
+    @property
+    def source(self) -> Any:
+        return METRICS[self.metric] if self.metric is not None else None
+
+    @property
+    def unit(self) -> str:
+        return "1" if self.metric is None else self.source.shown_unit
+
+    @property
+    def scale(self) -> float:
+        return 1.0 if self.metric is None else self.source.scale
+
+    @property
+    def direction(self) -> str:
+        if self.better is not None:
+            return self.better
+        return "lower" if self.metric is None else (self.source.better or "lower")
+
+    def header(self, short: bool = False) -> str:
+        """``label [unit]`` (the console's ``short [unit]``); no brackets for a number."""
+        name = self.short if short else self.label
+        return name if self.unit == "1" else f"{name} [{self.unit}]"
+
+
+@dataclass(frozen=True)
+class Track:
+    """A track of ``DESIGN.md`` §9: its headlines, the first ``rank_by`` of which rank it."""
+
+    name: str
+    title: str  # the Markdown section heading
+    headlines: tuple[Headline, ...]
+    rank_by: int = 2
+    note: str = ""  # Markdown paragraph after the table
+
+    @property
+    def ranking(self) -> tuple[Headline, ...]:
+        return self.headlines[: self.rank_by]
+
+
+TRACKS: tuple[Track, ...] = (
+    Track(
+        "tracking",
+        "Tracking track: feasible references, starting on them. Headline: the geometric "
+        f"mean over (scenario, seed) of the RMSE ratio to {REFERENCE} on the same seed",
+        (
+            Headline("rmse_ratio_gmean", f"RMSE ratio to {REFERENCE}", "RMSE ratio",
+                     interval="rmse_ratio_ci95"),
+            Headline("tv_ratio_gmean", f"TV ratio to {REFERENCE}", "TV ratio",
+                     interval="tv_ratio_ci95"),
+            Headline("score_iqm", "score IQM", "score", fmt=".1f", better="higher"),
+            Headline("prob_improvement", f"P(better than {REFERENCE})", "P(better)",
+                     fmt=".2f", better="higher"),
+        ),
+        note=f"score: 100 (RMSE_{BASELINE} − RMSE) / (RMSE_{BASELINE} − RMSE of the best "
+        f"privileged policy), per (scenario, seed), interquartile mean. P(better than "
+        f"{REFERENCE}): per scenario the chance that a random episode beats a random "
+        f"{REFERENCE} episode on RMSE (ties ½), averaged over scenarios. Figure: `pareto.png`.",
+    ),
+    Track(
+        "reaching",
+        "Reaching track: feasible references, starting off them. Headline: the reach time "
+        "(into 5 cm for good), then the RMSE after it",
+        (
+            Headline("reach_time_s", "reach time", "reach", metric="settling_time_s"),
+            Headline("rmse_after_reach_m", "RMSE after reach", "RMSE after",
+                     metric="rmse_after_reach_m"),
+        ),
+    ),
+    Track(
+        "survival",
+        "Survival track: some seed's reference needs more than the cables can give. "
+        "Headline: the failure rate, then the max excursion",
+        (
+            Headline("failure_rate", "failure rate", "failures", fmt=".2f",
+                     metric="failure_rate"),
+            Headline("max_excursion_m", "max excursion", "max exc.", fmt=".0f",
+                     metric="max_error_m"),
+            Headline("time_beyond_10cm_s", "time beyond 10 cm", "beyond 10 cm", fmt=".2f",
+                     metric="time_beyond_10cm_s"),
+            Headline("recovery_time_s", "recovery time", "recovery", fmt=".2f",
+                     metric="recovery_time_s"),
+        ),
+    ),
+)  # fmt: skip
+TRACK_NAMES = tuple(t.name for t in TRACKS)
 
 
 # ------------------------------------------------------------ pure aggregates
@@ -217,23 +333,6 @@ def _tracking(per_seed, policy, scenarios, privileged, reference, baseline, seed
     }
 
 
-# track -> (headline key in the result, per-episode metric); the first two rank the track.
-TRACK_METRICS = {
-    "reaching": (("reach_time_s", "settling_time_s"), ("rmse_after_reach_m", "rmse_after_reach_m")),
-    "survival": (
-        ("failure_rate", "failure_rate"),
-        ("max_excursion_m", "max_error_m"),
-        ("time_beyond_10cm_s", "time_beyond_10cm_s"),
-        ("recovery_time_s", "recovery_time_s"),
-    ),
-}
-RANK_KEYS = {
-    "tracking": ("rmse_ratio_gmean", "tv_ratio_gmean"),
-    "reaching": ("reach_time_s", "rmse_after_reach_m"),
-    "survival": ("failure_rate", "max_excursion_m"),
-}
-
-
 def track_scores(
     per_seed: Mapping[str, Mapping[str, Mapping[str, Sequence[float]]]],
     tracks: Mapping[str, str],
@@ -260,10 +359,10 @@ def track_scores(
     Returns:
         ``{policy: {track: {headline, headline_ci95, ..., "scenarios", "rank"}}}``.
     """
-    unknown = sorted(set(tracks.values()) - set(TRACKS))
+    unknown = sorted(set(tracks.values()) - set(TRACK_NAMES))
     if unknown:
-        raise ValueError(f"unknown track {unknown[0]!r}; tracks are {', '.join(TRACKS)}")
-    by_track = {t: sorted(s for s, tr in tracks.items() if tr == t) for t in TRACKS}
+        raise ValueError(f"unknown track {unknown[0]!r}; tracks are {', '.join(TRACK_NAMES)}")
+    by_track = {t: sorted(s for s, tr in tracks.items() if tr == t) for t in TRACK_NAMES}
     for policy, scenarios in per_seed.items():
         missing = sorted(set(tracks) - set(scenarios))
         if missing:
@@ -286,25 +385,36 @@ def track_scores(
                     )
     out: dict[str, dict[str, dict[str, Any]]] = {}
     for policy in per_seed:
-        entry = {
-            "tracking": _tracking(
-                per_seed, policy, by_track["tracking"], privileged, reference, baseline, seed
-            )
-        }
-        for track, keys in TRACK_METRICS.items():
-            res: dict[str, Any] = {}
-            for key, metric in keys:
-                strata = [_values(per_seed, policy, s, metric) for s in by_track[track]]
-                res[key], res[f"{key}_ci95"] = _interval(mean_of_means, strata, seed)
-            entry[track] = res
+        entry: dict[str, dict[str, Any]] = {}
         for track in TRACKS:
+            scenarios = by_track[track.name]
+            if track.name == "tracking":  # ratios and scores across policies: _tracking
+                entry[track.name] = _tracking(
+                    per_seed, policy, scenarios, privileged, reference, baseline, seed
+                )
+                continue
+            res: dict[str, Any] = {}
+            for h in track.headlines:  # each the mean of scenario means of its metric
+                strata = [_values(per_seed, policy, s, h.metric) for s in scenarios]
+                res[h.key], res[h.ci_key] = _interval(mean_of_means, strata, seed)
+            entry[track.name] = res
+        for track in TRACK_NAMES:
             entry[track]["scenarios"] = by_track[track]
         out[policy] = entry
     for track in TRACKS:
-        ranks = rank({p: tuple(out[p][track][k] for k in RANK_KEYS[track]) for p in out})
+        ranks = rank({p: _rank_keys(out[p][track.name], track) for p in out})
         for p in out:
-            out[p][track]["rank"] = ranks[p]
+            out[p][track.name]["rank"] = ranks[p]
     return out
+
+
+def _rank_keys(entry: Mapping[str, Any], track: Track) -> tuple[float | None, ...]:
+    """The values ``track`` ranks by, signed so that lower is better."""
+    keys = []
+    for h in track.ranking:
+        value = entry[h.key]
+        keys.append(value if value is None or h.direction == "lower" else -value)
+    return tuple(keys)
 
 
 def _rounded(x: float | None) -> float:
