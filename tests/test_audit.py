@@ -17,15 +17,15 @@ import cable_env
 from cable_env import ScenarioError
 from cable_env.bench.audit import (
     REACH_OFFSET_M,
-    TRACKS,
     SeedAudit,
     assign_track,
     audit_scenario,
     format_audit_table,
 )
 from cable_env.bench.cli import build_parser, run_evaluate
+from cable_env.bench.scoring import TRACK_NAMES
 from cable_env.preview import wind_series
-from cable_env.scenarios import Scenario
+from cable_env.scenarios import Scenario, resolve_scenario
 from cable_env.sim.allocation import distribute_tensions
 from cable_env.task.observation import decode_observation
 
@@ -99,7 +99,7 @@ def test_wind_series_is_the_wind_the_env_blows(scenario, seed):
 @pytest.mark.parametrize(("scenario", "seed"), ROLLOUTS)
 def test_audit_margin_is_the_env_reference_margin(scenario, seed):
     rec = _rollout(scenario, seed)
-    audit = audit_scenario(scenario, [seed])
+    audit = audit_scenario(resolve_scenario(scenario), [seed])
     margin = audit.per_seed[0].margin_n
     assert margin.shape == rec["margin"].shape == (rec["scenario"].steps,)
     np.testing.assert_allclose(margin, rec["margin"], rtol=0, atol=1e-9)
@@ -140,18 +140,23 @@ def _write(tmp_path: Path, name: str, body: str, offset=(0.0, 0.0, 0.0)) -> Path
 
 
 def test_tracks_from_the_physics(tmp_path):
-    gale = audit_scenario(_write(tmp_path, "gale", PAPER_WIND.format(base=60.0)), [0, 1])
+    gale = audit_scenario(
+        resolve_scenario(_write(tmp_path, "gale", PAPER_WIND.format(base=60.0))), [0, 1]
+    )
     assert gale.track == "survival"
     assert gale.min_margin_n < -100 and gale.infeasible_fraction > 0.9
-    assert audit_scenario("paper", [0, 1, 2]).track == "tracking"
+    assert audit_scenario(resolve_scenario("paper"), [0, 1, 2]).track == "tracking"
     wind = PAPER_WIND.format(base=5.0)
-    off = audit_scenario(_write(tmp_path, "off", wind, (0.05, 0.0, 0.0)), [0])
+    off = audit_scenario(resolve_scenario(_write(tmp_path, "off", wind, (0.05, 0.0, 0.0))), [0])
     assert off.track == "reaching" and off.initial_offset_m == pytest.approx(0.05)
-    near = audit_scenario(_write(tmp_path, "near", wind, (0.005, 0.0, 0.0)), [0])
+    near = audit_scenario(resolve_scenario(_write(tmp_path, "near", wind, (0.005, 0.0, 0.0))), [0])
     assert near.track == "tracking" and near.initial_offset_m < REACH_OFFSET_M
     # An off start does not rescue an infeasible reference.
     windy_off = audit_scenario(
-        _write(tmp_path, "windy-off", PAPER_WIND.format(base=60.0), (0.5, 0.0, 0.0)), [0]
+        resolve_scenario(
+            _write(tmp_path, "windy-off", PAPER_WIND.format(base=60.0), (0.5, 0.0, 0.0))
+        ),
+        [0],
     )
     assert windy_off.track == "survival"
 
@@ -173,8 +178,8 @@ def test_assign_track_rules():
 
 def test_every_registered_scenario_gets_a_track_and_none_can_be_set(write_toml):
     for name in cable_env.scenario_names():
-        audit = audit_scenario(name, [0, 1])
-        assert audit.track in TRACKS, name
+        audit = audit_scenario(resolve_scenario(name), [0, 1])
+        assert audit.track in TRACK_NAMES, name
         assert len(audit.per_seed) == 2
     assert "track" not in {f.name for f in dataclasses.fields(Scenario)}
     path = write_toml('name = "x"\ntrack = "tracking"\n')
@@ -183,7 +188,7 @@ def test_every_registered_scenario_gets_a_track_and_none_can_be_set(write_toml):
 
 
 def test_generator_audits_the_scenario_each_seed_draws():
-    audit = audit_scenario("random-gusts", [0, 1, 2])
+    audit = audit_scenario(resolve_scenario("random-gusts"), [0, 1, 2])
     _, drawn = wind_series("random-gusts", [0, 1, 2])
     assert len({d.wind for d in drawn}) == 3  # a new draw per seed
     for s, d in zip(audit.per_seed, drawn, strict=True):
@@ -191,7 +196,7 @@ def test_generator_audits_the_scenario_each_seed_draws():
 
 
 def test_json_layout_and_bad_seeds():
-    audit = audit_scenario("crosswind", [0, 4])
+    audit = audit_scenario(resolve_scenario("crosswind"), [0, 4])
     data = json.loads(json.dumps(audit.to_json()))
     assert set(data) == {"min_margin_n", "infeasible_fraction", "per_seed"}
     assert set(data["per_seed"]) == {"0", "4"}
@@ -200,9 +205,12 @@ def test_json_layout_and_bad_seeds():
     table = format_audit_table([audit])
     assert table.splitlines()[0].startswith("| scenario | track |") and "`crosswind`" in table
     with pytest.raises(ValueError, match="duplicate seeds"):
-        audit_scenario("paper", [1, 1])
+        audit_scenario(resolve_scenario("paper"), [1, 1])
     with pytest.raises(ValueError, match="non-negative"):
-        audit_scenario("paper", [-1])
+        audit_scenario(resolve_scenario("paper"), [-1])
+    # a name is resolved at the edge, once: the audit takes the resolved scenario only
+    with pytest.raises(TypeError, match="resolved scenario"):
+        audit_scenario("paper", [0])
 
 
 def _cli(*argv: str) -> int:
@@ -302,7 +310,9 @@ def test_audit_table_written_out_by_hand():
 
 def test_audit_aggregates_are_the_per_step_margins(tmp_path):
     # 60 m/s: infeasible for part of the episode on every seed; fractions by counting.
-    gale = audit_scenario(_write(tmp_path, "gale", PAPER_WIND.format(base=60.0)), [0, 3])
+    gale = audit_scenario(
+        resolve_scenario(_write(tmp_path, "gale", PAPER_WIND.format(base=60.0))), [0, 3]
+    )
     for s in gale.per_seed:
         assert s.min_margin_n == np.min(s.margin_n)
         assert s.infeasible_fraction == np.count_nonzero(s.margin_n < 0) / len(s.margin_n)
@@ -336,7 +346,7 @@ def test_audit_counts_negative_steps_not_zero_ones(monkeypatch):
         return m
 
     monkeypatch.setattr(audit_module, "capacity_margin", margins)
-    a = audit_scenario("paper", [0])
+    a = audit_scenario(resolve_scenario("paper"), [0])
     steps = len(a.per_seed[0].margin_n)
     negative = len(range(1, steps, 10))
     assert a.per_seed[0].infeasible_fraction == negative / steps

@@ -22,6 +22,7 @@ import pytest
 
 import cable_env  # also registers CableRobot-v0
 from cable_env.bench.evaluation import evaluate, rollout
+from cable_env.scenarios import resolve_scenario
 from cable_env.sim.params import PlantParams
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -152,14 +153,47 @@ def test_evaluate_pools_overall_over_every_scenario(write_toml):
     windy = write_toml(HOVER.format(name="windy-centre", base=6.0), "windy.toml")
     result = evaluate(SquareWave(), [str(calm), str(windy)], seeds=[0, 1])
     values = [v for name in ("calm-centre", "windy-centre") for v in per_seed(result, name)]
-    assert len(values) == 4 and result["episodes"] == 4
+    assert len(values) == 4 and result.episodes == 4
     assert abs(values[0] - values[2]) > 1e-3  # the wind changes the error
-    assert result["overall"]["rmse_m"]["mean"] == pytest.approx(np.mean(values), rel=1e-12)
-    assert result["overall"]["rmse_m"]["std"] == pytest.approx(np.std(values, ddof=1), rel=1e-9)
+    assert result.overall["rmse_m"]["mean"] == pytest.approx(np.mean(values), rel=1e-12)
+    assert result.overall["rmse_m"]["std"] == pytest.approx(np.std(values, ddof=1), rel=1e-9)
+    assert [m["rmse_m"] for m in result.per_episode] == values
 
 
-def per_seed(result: dict, name: str) -> list[float]:
-    return list(result["per_seed"][name]["rmse_m"])
+def per_seed(result, name: str) -> list[float]:
+    data = result if isinstance(result, dict) else result.to_json()
+    return list(data["per_seed"][name]["rmse_m"])
+
+
+def test_evaluate_resolves_each_scenario_once_and_passes_the_object_down(write_toml, monkeypatch):
+    from cable_env.bench import audit, evaluation
+
+    path = str(write_toml(HOVER.format(name="still-centre", base=0.0)))
+    resolved, seen = [], []
+    real = evaluation.resolve_scenario
+
+    def counting(spec):
+        resolved.append(spec)
+        return real(spec)
+
+    real_wind = audit.wind_series
+
+    def wind(spec, seeds):
+        seen.append(spec)
+        return real_wind(spec, seeds)
+
+    monkeypatch.setattr(evaluation, "resolve_scenario", counting)
+    monkeypatch.setattr(audit, "wind_series", wind)
+    real_env = evaluation.CableRobotVectorEnv
+    monkeypatch.setattr(
+        evaluation,
+        "CableRobotVectorEnv",
+        lambda n, scenario, **kw: seen.append(scenario) or real_env(n, scenario=scenario, **kw),
+    )
+    evaluate(SquareWave(), [path], seeds=[0, 1])
+    assert resolved == [path]  # once, at the edge
+    assert len(seen) == 2 and seen[0] is seen[1]  # the audit and the env get that object
+    assert seen[0].name == "still-centre"
 
 
 def test_cli_json_overall_pools_every_episode_of_every_scenario(tmp_path, write_toml):
@@ -321,23 +355,23 @@ def test_evaluate_scores_with_the_audit_it_is_given_or_makes(write_toml):
     from cable_env.bench.audit import ScenarioAudit, SeedAudit, audit_scenario
 
     path = str(write_toml(HOVER.format(name="still-centre", base=0.0)))
-    made = evaluate(SquareWave(), [path], seeds=[0, 1])["scenarios"]["still-centre"]
-    audit = audit_scenario(path, [0, 1])
+    made = evaluate(SquareWave(), [path], seeds=[0, 1]).scenario("still-centre").describe()
+    audit = audit_scenario(resolve_scenario(path), [0, 1])
     assert made["track"] == audit.track == "tracking"
     assert made["audit"] == audit.to_json()
     # a given audit is the one used: here a made-up one that calls the scenario a gale
     gale = [SeedAudit(s, -3.0, 1.0, np.full(STEPS, -3.0)) for s in (0, 1)]
     given = ScenarioAudit("still-centre", (0, 1), tuple(gale), "survival", -3.0, 1.0, 0.0)
     used = evaluate(SquareWave(), [path], seeds=[0, 1], audits={"still-centre": given})
-    assert used["scenarios"]["still-centre"]["track"] == "survival"
-    assert used["per_scenario"]["still-centre"]["infeasible_fraction"]["mean"] == 1.0
+    assert used.scenario("still-centre").track == "survival"
+    assert used.scenario("still-centre").summary["infeasible_fraction"]["mean"] == 1.0
 
 
 def test_an_audit_missing_a_seed_is_named(write_toml):
     from cable_env.bench.audit import audit_scenario
 
     path = str(write_toml(HOVER.format(name="still-centre", base=0.0)))
-    audit = audit_scenario(path, [0, 1])
+    audit = audit_scenario(resolve_scenario(path), [0, 1])
     with pytest.raises(ValueError, match=r"does not cover seed 7$"):
         rollout(SquareWave(), path, seeds=[0, 7, 9], audit=audit)
 
@@ -362,6 +396,6 @@ def test_a_non_finite_metric_of_any_episode_is_refused(write_toml, monkeypatch):
 def test_one_seed_is_enough_to_evaluate(write_toml):
     path = str(write_toml(HOVER.format(name="still-centre", base=0.0)))
     result = evaluate(SquareWave(), [path], seeds=[3])
-    assert result["episodes"] == 1
-    assert len(result["per_seed"]["still-centre"]["rmse_m"]) == 1
-    assert result["overall"]["rmse_m"]["std"] == 0.0
+    assert result.episodes == 1
+    assert len(result.scenario("still-centre").per_seed["rmse_m"]) == 1
+    assert result.overall["rmse_m"]["std"] == 0.0

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import csv
 import json
+from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from cable_env.bench.metrics import METRICS, aggregate
+from cable_env.bench.metrics import METRICS
+from cable_env.bench.records import PolicyResult, ScenarioResult
 from cable_env.bench.reporting import (
     csv_fields,
     leaderboard_doc,
@@ -32,9 +35,20 @@ CONTRACT_TRACKING = (
 )
 
 
-def fake_result(rmse: dict[str, list[float]], tv: float, privileged: bool = False) -> dict:
-    """A result in the layout of ``evaluate()`` whose episodes have the RMSEs given."""
-    per_scenario, per_seed, scenarios, every = {}, {}, {}, []
+def fake_audit(track: str) -> SimpleNamespace:
+    """What a result keeps of an audit: its track and its JSON entry."""
+    margin = -5.0 if track == "survival" else 3.0
+    entry = {
+        "min_margin_n": margin,
+        "infeasible_fraction": 0.2 if track == "survival" else 0.0,
+        "per_seed": {str(s): {"min_margin_n": margin, "infeasible_fraction": 0.0} for s in SEEDS},
+    }
+    return SimpleNamespace(track=track, to_json=lambda: entry)
+
+
+def fake_result(rmse: dict[str, list[float]], tv: float, privileged: bool = False) -> PolicyResult:
+    """A result whose episodes have the RMSEs given."""
+    parts = []
     for name, track in TRACKS.items():
         episodes = []
         for value in rmse[name]:
@@ -48,31 +62,16 @@ def fake_result(rmse: dict[str, list[float]], tv: float, privileged: bool = Fals
                 failure_rate=float(value > 0.5),
             )
             episodes.append(m)
-        per_scenario[name] = aggregate(episodes)
-        per_seed[name] = {k: [m[k] for m in episodes] for k in METRICS}
-        margin = -5.0 if track == "survival" else 3.0
-        scenarios[name] = {
-            "track": track,
-            "audit": {
-                "min_margin_n": margin,
-                "infeasible_fraction": 0.2 if track == "survival" else 0.0,
-                "per_seed": {
-                    str(s): {"min_margin_n": margin, "infeasible_fraction": 0.0} for s in SEEDS
-                },
-            },
-            "episodes": len(SEEDS),
-            "seeds": SEEDS,
-            "scenario_hash": f"hash-{name}",
-        }
-        every.extend(episodes)
-    return {
-        "scenarios": scenarios,
-        "per_scenario": per_scenario,
-        "per_seed": per_seed,
-        "overall": aggregate(every),
-        "episodes": len(every),
-        "privileged": privileged,
-    }
+        parts.append(
+            ScenarioResult.from_episodes(name, SEEDS, episodes, fake_audit(track), f"hash-{name}")
+        )
+    return PolicyResult.combine(parts, privileged=privileged)
+
+
+def with_scenario(result: PolicyResult, name: str, **changes) -> PolicyResult:
+    """``result`` with its scenario ``name`` changed."""
+    parts = tuple(replace(s, **changes) if s.name == name else s for s in result.scenarios)
+    return replace(result, scenarios=parts)
 
 
 def board() -> dict[str, dict]:
@@ -185,11 +184,13 @@ def test_results_come_back_from_the_json_unchanged(tmp_path):
     doc = json.loads((tmp_path / "leaderboard.json").read_text())
     again = results_from_leaderboard(doc)
     assert leaderboard_doc(again, META)["policies"] == doc["policies"]
+    for name, result in results.items():
+        assert again[name] == replace(result, policy=name)
 
 
 def test_results_on_other_seeds_are_refused():
     results = board()
-    results["smc"]["scenarios"]["calm"] = {**results["smc"]["scenarios"]["calm"], "seeds": [7]}
+    results["smc"] = with_scenario(results["smc"], "calm", seeds=(7, 8, 9))
     with pytest.raises(ValueError, match="'smc' was scored on other scenarios"):
         leaderboard_doc(results, META)
 
@@ -209,7 +210,7 @@ def test_leave_one_out_on_a_dominated_board():
     doc = leaderboard_doc(results, META)
     change = leave_one_out_from_leaderboard(doc)
     assert change["jittery"]["calm"] == pytest.approx(0.0, abs=1e-12)  # 0.5 everywhere
-    results["jittery"]["per_seed"]["calm"]["rmse_m"] = [0.3, 0.3, 0.4]
+    results["jittery"].scenario("calm").per_seed["rmse_m"] = [0.3, 0.3, 0.4]
     change = leave_one_out_from_leaderboard(leaderboard_doc(results, META))
     assert change["jittery"]["calm"] < -0.25
 
@@ -320,13 +321,12 @@ def test_failed_and_blown_up_episodes_are_scored_on_the_board():
         )
 
     results = board()
-    fragile = json.loads(json.dumps(results["msmc"]))  # a deep copy
     part = score_episodes(
         Rollout("storm", SEEDS, [], [episode(k, False), episode(50, False), episode(k, True)], [])
     )
-    fragile["per_scenario"]["storm"] = part["per_scenario"]
-    fragile["per_seed"]["storm"] = {**fragile["per_seed"]["storm"], **part["per_seed"]}
-    results["fragile"] = fragile
+    results["fragile"] = with_scenario(
+        results["msmc"], "storm", per_seed=part.per_seed, summary=part.summary
+    )
     doc = leaderboard_doc(results, META)
     survival = doc["policies"]["fragile"]["tracks"]["survival"]
     assert survival["failure_rate"] == pytest.approx(2 / 3)  # the failure and the blow-up

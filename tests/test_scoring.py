@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from scipy import stats
 
 from cable_env.bench import scoring
+from cable_env.bench.metrics import METRICS
 from cable_env.bench.scoring import (
     gmean,
     iqm,
@@ -208,10 +209,40 @@ def test_bad_inputs_are_named():
         track_scores(per_seed_of({"msmc": {"a": [1.0]}}), {"a": "tracking", "b": "tracking"}, {})
 
 
-def test_the_tracks_are_the_audits():
-    from cable_env.bench import audit
+def test_the_audit_assigns_the_declared_tracks():
+    from cable_env.bench.audit import SeedAudit, assign_track
 
-    assert scoring.TRACKS == audit.TRACKS
+    def seed(margin: float) -> SeedAudit:
+        return SeedAudit(0, margin, float(margin < 0), np.array([margin, 1.0]))
+
+    assigned = [
+        assign_track([seed(1.0)], 0.0),
+        assign_track([seed(1.0)], 0.5),
+        assign_track([seed(-1.0)], 0.0),
+    ]
+    assert sorted(assigned) == sorted(scoring.TRACK_NAMES)
+    assert {t.name for t in scoring.TRACKS} == set(assigned)
+
+
+def test_a_headline_named_after_a_metric_is_the_mean_of_its_scenario_means():
+    # Two survival scenarios; the headline of each metric-backed column is the mean over
+    # scenarios of that metric's mean over seeds, whatever the column's JSON name.
+    values = {"a": [1.0, 3.0], "b": [10.0, 20.0]}
+    per_seed = {
+        "msmc": {
+            s: {k: [float(i + 1) * v for v in vals] for i, k in enumerate(METRICS)}
+            for s, vals in values.items()
+        }
+    }
+    res = track_scores(per_seed, {"a": "survival", "b": "survival"}, {})["msmc"]["survival"]
+    survival = next(t for t in scoring.TRACKS if t.name == "survival")
+    for h in survival.headlines:
+        factor = list(METRICS).index(h.metric) + 1
+        assert res[h.key] == pytest.approx(factor * (2.0 + 15.0) / 2)
+        assert res[h.ci_key][0] <= res[h.key] <= res[h.ci_key][1]
+    # the survival track's max excursion is the per-episode max error, renamed
+    excursion = next(h for h in survival.headlines if h.key == "max_excursion_m")
+    assert excursion.metric == "max_error_m" and excursion.scale == METRICS["max_error_m"].scale
 
 
 def test_a_span_below_the_floor_is_dropped_and_counted():
