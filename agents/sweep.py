@@ -240,9 +240,9 @@ def score_run(run: Path, seeds: tuple[int, ...], scenarios: tuple[str, ...]) -> 
         spec = resolve_scenario(name)
         policy = load_residual_policy(run / "best_model.zip", spec.nominal, spec.plant.dt)
         result = evaluate(policy, [spec], list(seeds))
-        rmse.extend(m["rmse_m"] for m in result["per_episode"])
-        tv.extend(m["tension_tv_n_per_s"] for m in result["per_episode"])
-        failed.extend(m["failure_rate"] for m in result["per_episode"])
+        rmse.extend(m["rmse_m"] for m in result.per_episode)
+        tv.extend(m["tension_tv_n_per_s"] for m in result.per_episode)
+        failed.extend(m["failure_rate"] for m in result.per_episode)
     return {
         OBJECTIVE: float(np.mean(rmse)),
         "tension_tv_n_per_s": float(np.mean(tv)),

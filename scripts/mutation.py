@@ -13,8 +13,8 @@ is never touched.
 
 Each mutant's tests get a fresh ``NUMBA_CACHE_DIR``, seeded with a copy of the cache
 compiled once from the unmutated copy. That seed is only an accelerator: the kernel
-cache stamps every compiled function with a digest of all physics sources
-(``cable_env/_kernel_cache.py``, proved by ``tests/test_kernel_cache.py``), so a mutant
+cache stamps every compiled function with a digest of the physics folder ``cable_env/sim``
+(``cable_env/sim/kernel_cache.py``, proved by ``tests/test_kernel_cache.py``), so a mutant
 of a physics file recompiles every kernel, while a mutant of a pure-Python module
 (observer, controllers, metrics, evaluation, …) loads the unchanged kernels.
 
@@ -72,7 +72,7 @@ class Target:
 
 TARGETS = {
     "dynamics": Target(
-        "cable_env/dynamics.py",
+        "cable_env/sim/dynamics.py",
         (
             "tests/test_physics.py",
             "tests/test_seams.py",
@@ -82,7 +82,7 @@ TARGETS = {
         physics=True,
     ),
     "wind": Target(
-        "cable_env/wind.py",
+        "cable_env/sim/wind.py",
         (
             "tests/test_seams.py",
             "tests/test_wind.py",
@@ -96,7 +96,7 @@ TARGETS = {
     # geometry is plain numpy, but part of the kernel stamp: tests that call no compiled
     # code keep its mutants from recompiling every kernel.
     "geometry": Target(
-        "cable_env/geometry.py",
+        "cable_env/sim/geometry.py",
         (
             "tests/test_physics.py",
             "tests/test_baselines.py",
@@ -107,7 +107,7 @@ TARGETS = {
         physics=True,
     ),
     "allocation": Target(
-        "cable_env/allocation.py",
+        "cable_env/sim/allocation.py",
         (
             "tests/test_allocation.py",
             "tests/test_physics.py",

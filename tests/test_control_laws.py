@@ -1,7 +1,7 @@
 """The classical control laws against forces computed here from their formulas.
 
 Each law of ``baselines/controllers.py`` is driven through ``ForceController.desired_force``
-with raw (N, 22) observations packed here from the table in ``cable_env/observation.py``,
+with raw (N, 22) observations packed here from the table in ``cable_env/task/observation.py``,
 and its force is compared with the formula of ``DESIGN.md`` §6 (paper eqs. 13–18) written
 out in the test: random batches of robots with one gain per robot, nonzero velocities for
 the drag term, and hand-made error sequences for the stateful laws (PID's clamped
@@ -37,7 +37,7 @@ DRAG_GAIN = 0.5 * P.air_density * P.drag_coefficient * P.area  # kg/m, ½ ρ C_d
 
 # ------------------------------------------------------------------ observations
 def pack(f: dict[str, np.ndarray]) -> np.ndarray:
-    """Raw observations (N, 22) from SI fields, by the table of ``cable_env/observation.py``."""
+    """Raw observations (N, 22) from SI fields, by the table of ``cable_env/task/observation.py``."""
     n = len(f["error"])
     obs = np.zeros((n, 22))
     obs[:, 0:3] = f["error"]  # m
