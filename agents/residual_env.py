@@ -21,21 +21,12 @@ and, with ``log_error`` = e0 > 0, minus log(1 + ‖e‖/e0) (true error): a rela
 term, because MSMC's error spans sub-millimetre (steady wind) to centimetres (reaching)
 and the residual is scored by ratios to MSMC.
 
-The observation (``ResidualConfig.observation_size`` entries, float32):
+The observation (``ResidualConfig.observation_size`` entries, float32) is the list of
+named terms :data:`OBSERVATION_TERMS`; each is present when its ``ResidualConfig``
+switch is on (``history`` repeats its term that many times). The indices are those of
+:data:`DEFAULT_CONFIG`, the env's default; an absent term (—) shifts the ones after it.
 
-| index    | quantity                                        | scaling     | bound (±) |
-|----------|-------------------------------------------------|-------------|-----------|
-| 0–2      | tracking error e                                | × 100 (cm)  | 10        |
-| 3–5      | error rate ė                                    | × 10        | 10        |
-| 6–21     | the rest of ``CableRobot-v0``'s observation     | as there    | as there  |
-| 22–24    | u_MSMC                                          | × 0.01      | 10        |
-| 25–27    | observer estimate d̂                             | × 0.01      | 10        |
-| next 6   | e in mm and ė in cm/s (if ``fine_error``)       | × 1000, 100 | 10        |
-| next 4   | last tension command − measured tension, N      | 1           | 10        |
-|          | (if ``command_lag``)                            |             |           |
-| 28–30    | previous applied residual r_{t−1} (if enabled)  | 1           | 1         |
-| then     | ``history`` past (e × 100, d̂ × 0.01) pairs,     | as above    | 10        |
-|          | ``history_stride`` steps apart, newest first    |             |           |
+{observation_table}
 
 Under MSMC the error is millimetres, hence the magnification. The previous residual is
 part of the state once the residual is filtered or rate-limited (without it the agent
@@ -51,7 +42,7 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -67,7 +58,6 @@ from cable_env.env import CableRobotEnv
 from cable_env.scenarios import ScenarioLike, scenario_names
 from cable_env.sim.params import PlantParams
 from cable_env.task import observation as O
-from cable_env.task.observation import observation_space
 from cable_env.task.reward import TaskParams
 from cable_env.vector_env import CableRobotVectorEnv
 
@@ -75,10 +65,15 @@ __all__ = [
     "DEFAULT_CONFIG",
     "DEFAULT_TASK",
     "LEGACY_CONFIG",
+    "OBSERVATION_TERMS",
     "CableRobotResidualEnv",
     "CableRobotResidualVectorEnv",
+    "ObservationInputs",
+    "ObservationTerm",
     "ResidualConfig",
     "ResidualCore",
+    "observation_table",
+    "residual_action_space",
 ]
 
 FORCE_SCALE = 0.01  # 1/N: u_MSMC and d̂ enter the observation in units of 100 N
@@ -138,21 +133,212 @@ class ResidualConfig:
             )
         return cls(**{**asdict(base or DEFAULT_CONFIG), **values})
 
+    def observation_terms(self) -> tuple[ObservationTerm, ...]:
+        """The terms of :data:`OBSERVATION_TERMS` this config observes, in order."""
+        return tuple(t for t in OBSERVATION_TERMS if t.width_in(self))
+
     @property
     def observation_size(self) -> int:
-        extra = 6 + 6 * self.fine_error + 4 * self.command_lag
-        extra += 3 * self.previous_residual + 6 * self.history
-        return O.OBS_SIZE + extra
+        return sum(t.width_in(self) for t in self.observation_terms())
 
     def observation_space(self) -> spaces.Box:
-        high = observation_space().high.copy()
-        high[O.OBS_ERROR : O.OBS_ERROR_RATE + 3] = EXTRA_LIMIT
-        extra = [np.full(6 + 6 * self.fine_error + 4 * self.command_lag, EXTRA_LIMIT)]
-        if self.previous_residual:
-            extra.append(np.ones(3))
-        extra.append(np.full(6 * self.history, EXTRA_LIMIT))
-        high = np.concatenate([high, *extra]).astype(np.float32)
+        high = np.concatenate(
+            [np.full(t.width_in(self), t.bound) for t in self.observation_terms()]
+        ).astype(np.float32)
         return spaces.Box(-high, high, dtype=np.float32)
+
+
+# ---------------------------------------------------------------------- observation
+@dataclass(frozen=True, eq=False)
+class ObservationInputs:
+    """What the observation terms are built from, for N robots at one control step."""
+
+    obs: np.ndarray  # plant observations (N, 22), CableRobot-v0's layout
+    force: np.ndarray  # u_MSMC (N, 3), N
+    estimate: np.ndarray  # observer estimate d̂ (N, 3), N
+    start: np.ndarray  # (N,) bool: the first step of an episode
+    command: np.ndarray  # T_cmd of the last act() (N, 4), N; NaN before the first
+    residual: np.ndarray  # r_{t−1} (N, 3), action units
+    past: np.ndarray  # ring of history entries (depth, N, 6), newest last
+    config: ResidualConfig
+
+
+@dataclass(frozen=True, eq=False)
+class ObservationTerm:
+    """``width`` observation entries of ``quantity`` in ``unit``, bounded by ± ``bound``.
+
+    ``switch`` names the :class:`ResidualConfig` field that adds the term ("" for an
+    always-present term); a boolean adds it once, an integer (``history``) that many
+    times. ``build`` makes its (N, width × copies) values from :class:`ObservationInputs`.
+    """
+
+    name: str
+    width: int
+    quantity: str
+    unit: str
+    bound: float
+    build: Callable[[ObservationInputs], np.ndarray]
+    switch: str = ""
+
+    def copies(self, config: ResidualConfig) -> int:
+        return 1 if not self.switch else int(getattr(config, self.switch))
+
+    def width_in(self, config: ResidualConfig) -> int:
+        return self.width * self.copies(config)
+
+
+def _limited(x: np.ndarray) -> np.ndarray:
+    return np.clip(x, -EXTRA_LIMIT, EXTRA_LIMIT)
+
+
+def _plant_field(name: str) -> Callable[[ObservationInputs], np.ndarray]:
+    first, width, _ = O.OBS_FIELDS[name]
+    return lambda x: x.obs[:, first : first + width]
+
+
+def _plant_error(x: ObservationInputs) -> np.ndarray:
+    return x.obs[:, O.OBS_ERROR : O.OBS_ERROR + 3]
+
+
+def _plant_error_rate(x: ObservationInputs) -> np.ndarray:
+    return x.obs[:, O.OBS_ERROR_RATE : O.OBS_ERROR_RATE + 3]
+
+
+def _error(x: ObservationInputs) -> np.ndarray:
+    return _limited(_plant_error(x) * ERROR_GAIN)
+
+
+def _estimate(x: ObservationInputs) -> np.ndarray:
+    return _limited(x.estimate * FORCE_SCALE)
+
+
+def _command_lag(x: ObservationInputs) -> np.ndarray:
+    # A first-order winch gives T_cmd − T = τ_a Ṫ: with the tension history the agent
+    # can tell a slow winch from a fast one. Before the first command: 0.
+    tensions = x.obs[:, O.OBS_TENSIONS : O.OBS_TENSIONS + 4] / O.TENSION_SCALE
+    command = np.where(x.start[:, None] | np.isnan(x.command), tensions, x.command)
+    return _limited(command - tensions)
+
+
+def history_ring(x: ObservationInputs) -> tuple[np.ndarray, np.ndarray]:
+    """The history ring as the observation reads it, and this step's entry (N, 6).
+
+    Robots at their first step have the ring filled with this step's entry: before the
+    start, the history repeats the first values.
+    """
+    now = np.hstack([_error(x), _estimate(x)])
+    past = x.past.copy()
+    if x.start.any():
+        past[:, x.start] = now[x.start]
+    return past, now
+
+
+def _history(x: ObservationInputs) -> np.ndarray:
+    past, _ = history_ring(x)
+    count, stride = x.config.history, x.config.history_stride
+    # Entry k (k = 1 … history) is k·stride steps old; the ring's newest is 1 old.
+    picks = past[-stride::-stride][:count]
+    return picks.transpose(1, 0, 2).reshape(len(x.obs), -1)
+
+
+def _plant_term(field: O.ObsField) -> ObservationTerm:
+    unit = field.unit if field.scale == 1.0 else f"{1.0 / field.scale:g} {field.unit}"
+    return ObservationTerm(
+        field.name, field.width, field.quantity, unit, field.bound, _plant_field(field.name)
+    )
+
+
+# The residual observation, in order; sizes, bounds, the builder and the table follow.
+OBSERVATION_TERMS: tuple[ObservationTerm, ...] = (
+    ObservationTerm("error", 3, "tracking error e", "cm", EXTRA_LIMIT, _error),
+    ObservationTerm(
+        "error_rate",
+        3,
+        "error rate ė",
+        "0.1 m/s",
+        EXTRA_LIMIT,
+        lambda x: _limited(_plant_error_rate(x) * RATE_GAIN),
+    ),
+    *(_plant_term(f) for f in O.OBSERVATION if f.name not in ("error", "error_rate")),
+    ObservationTerm(
+        "base_force",
+        3,
+        "MSMC's desired force u_MSMC",
+        "100 N",
+        EXTRA_LIMIT,
+        lambda x: _limited(x.force * FORCE_SCALE),
+    ),
+    ObservationTerm("estimate", 3, "observer estimate d̂", "100 N", EXTRA_LIMIT, _estimate),
+    ObservationTerm(
+        "fine_error",
+        3,
+        "tracking error e",
+        "mm",
+        EXTRA_LIMIT,
+        lambda x: _limited(_plant_error(x) * FINE_ERROR_GAIN),
+        "fine_error",
+    ),
+    ObservationTerm(
+        "fine_error_rate",
+        3,
+        "error rate ė",
+        "cm/s",
+        EXTRA_LIMIT,
+        lambda x: _limited(_plant_error_rate(x) * FINE_RATE_GAIN),
+        "fine_error",
+    ),
+    ObservationTerm(
+        "command_lag",
+        4,
+        "last tension command − measured tension",
+        "N",
+        EXTRA_LIMIT,
+        _command_lag,
+        "command_lag",
+    ),
+    ObservationTerm(
+        "previous_residual",
+        3,
+        "previous applied residual r_{t−1}",
+        "action units",
+        1.0,
+        lambda x: x.residual,
+        "previous_residual",
+    ),
+    ObservationTerm(
+        "history",
+        6,
+        "(`error`, `estimate`) ``history_stride`` × k steps ago, k = 1 … ``history``",
+        "cm, 100 N",
+        EXTRA_LIMIT,
+        _history,
+        "history",
+    ),
+)
+
+
+def observation_table(config: ResidualConfig | None = None) -> str:
+    """The residual observation as a Markdown table, indices those of ``config``.
+
+    ``config`` defaults to :data:`DEFAULT_CONFIG`; every term is listed, one absent in
+    ``config`` with index —.
+    """
+    config = DEFAULT_CONFIG if config is None else config
+    rows = [
+        "| index | term | width | quantity | unit | bound (±) | present if |",
+        "|-------|------|-------|----------|------|-----------|------------|",
+    ]
+    first = 0
+    for t in OBSERVATION_TERMS:
+        size = t.width_in(config)
+        index = f"{first}–{first + size - 1}" if size else "—"
+        first += size
+        width = f"{t.width} × ``{t.switch}``" if t.switch == "history" else str(t.width)
+        when = f"``{t.switch}``" if t.switch else "always"
+        rows.append(
+            f"| {index} | `{t.name}` | {width} | {t.quantity} | {t.unit} | {t.bound:g} | {when} |"
+        )
+    return "\n".join(rows)
 
 
 # What models saved before the residual could be shaped were trained on.
@@ -193,6 +379,7 @@ class ResidualCore:
         self.base = make_policy("msmc", params=params, dt=dt)
         self.beta = math.exp(-dt / config.filter_tau) if config.filter_tau > 0 else 0.0
         self.step_limit = config.rate_limit * dt if config.rate_limit > 0 else math.inf
+        self.terms = config.observation_terms()
         self.observation_space = config.observation_space()
         self.reset(0)
 
@@ -243,50 +430,19 @@ class ResidualCore:
         start: np.ndarray,
         advance: bool,
     ) -> np.ndarray:
-        cfg = self.config
-        aug = np.empty((len(obs), cfg.observation_size), dtype=np.float32)
-        aug[:, : O.OBS_SIZE] = obs
-        err = np.clip(obs[:, O.OBS_ERROR : O.OBS_ERROR + 3] * ERROR_GAIN, -EXTRA_LIMIT, EXTRA_LIMIT)
-        aug[:, O.OBS_ERROR : O.OBS_ERROR + 3] = err
-        aug[:, O.OBS_ERROR_RATE : O.OBS_ERROR_RATE + 3] = np.clip(
-            obs[:, O.OBS_ERROR_RATE : O.OBS_ERROR_RATE + 3] * RATE_GAIN, -EXTRA_LIMIT, EXTRA_LIMIT
+        """The agent's observation: :attr:`terms`, each built and written in turn."""
+        x = ObservationInputs(
+            obs, force, d_hat, start, self._command, self.residual, self._past, self.config
         )
-        dh = np.clip(d_hat * FORCE_SCALE, -EXTRA_LIMIT, EXTRA_LIMIT)
-        aug[:, O.OBS_SIZE : O.OBS_SIZE + 3] = np.clip(
-            force * FORCE_SCALE, -EXTRA_LIMIT, EXTRA_LIMIT
-        )
-        aug[:, O.OBS_SIZE + 3 : O.OBS_SIZE + 6] = dh
-        col = O.OBS_SIZE + 6
-        if cfg.fine_error:
-            aug[:, col : col + 3] = np.clip(
-                obs[:, O.OBS_ERROR : O.OBS_ERROR + 3] * FINE_ERROR_GAIN, -EXTRA_LIMIT, EXTRA_LIMIT
-            )
-            aug[:, col + 3 : col + 6] = np.clip(
-                obs[:, O.OBS_ERROR_RATE : O.OBS_ERROR_RATE + 3] * FINE_RATE_GAIN,
-                -EXTRA_LIMIT,
-                EXTRA_LIMIT,
-            )
-            col += 6
-        if cfg.command_lag:
-            # A first-order winch gives T_cmd − T = τ_a Ṫ: with the tension history the
-            # agent can tell a slow winch from a fast one. Before the first command: 0.
-            tensions = obs[:, O.OBS_TENSIONS : O.OBS_TENSIONS + 4] / O.TENSION_SCALE
-            command = np.where(start[:, None] | np.isnan(self._command), tensions, self._command)
-            aug[:, col : col + 4] = np.clip(command - tensions, -EXTRA_LIMIT, EXTRA_LIMIT)
-            col += 4
-        if cfg.previous_residual:
-            aug[:, col : col + 3] = self.residual
-            col += 3
-        if cfg.history:
-            now = np.hstack([err, dh])
-            past = self._past.copy()
-            if start.any():
-                past[:, start] = now[start]  # before the start: the first values, repeated
-            # Entry k (k = 1 … history) is k·stride steps old; the ring's newest is 1 old.
-            picks = past[-cfg.history_stride :: -cfg.history_stride][: cfg.history]
-            aug[:, col:] = picks.transpose(1, 0, 2).reshape(len(obs), -1)
-            if advance:
-                self._past = np.concatenate([past[1:], now[None]], axis=0)
+        aug = np.empty((len(obs), self.observation_space.shape[0]), dtype=np.float32)
+        col = 0
+        for term in self.terms:
+            width = term.width_in(self.config)
+            aug[:, col : col + width] = term.build(x)
+            col += width
+        if advance and self.config.history:
+            past, now = history_ring(x)
+            self._past = np.concatenate([past[1:], now[None]], axis=0)
         return aug
 
     # ----------------------------------------------------------------------- action
@@ -367,9 +523,11 @@ class CableRobotResidualEnv(gym.Env):
 
     ## Observation space
 
-    ``Box(-high, high, (config.observation_size,), float32)``; the table is in the module
-    docstring: the plant observation with the error magnified, u_MSMC, d̂, optionally the
-    previous applied residual and a short history of error and d̂.
+    ``Box(-high, high, (config.observation_size,), float32)``, the terms of
+    ``config.observation_terms()`` (:data:`OBSERVATION_TERMS`; the table is in the module
+    docstring): the plant observation with the error magnified, u_MSMC, d̂, optionally
+    the error in finer units, the winch lag, the previous applied residual and a short
+    history of error and d̂.
 
     ## Rewards
 
@@ -564,3 +722,6 @@ class CableRobotResidualVectorEnv(VectorEnv):
 
     def close_extras(self, **kwargs: Any) -> None:
         self.plant.close()
+
+
+__doc__ = __doc__.replace("{observation_table}", observation_table())

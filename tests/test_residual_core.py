@@ -16,7 +16,7 @@ import math
 import re
 import time
 import zipfile
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -177,6 +177,38 @@ def test_observation_size_and_bounds_follow_the_table(fine, lag, previous, histo
     np.testing.assert_array_equal(space.high, np.array(high, dtype=np.float32))
     np.testing.assert_array_equal(space.low, -space.high)
     assert space.dtype == np.float32
+
+
+def test_observation_terms_are_named_once_and_give_size_bounds_and_builder():
+    import agents.residual_env as E
+
+    names = [t.name for t in E.OBSERVATION_TERMS]
+    assert len(names) == len(set(names))
+    switches = {f.name for f in fields(ResidualConfig)}
+    assert all(t.switch in switches for t in E.OBSERVATION_TERMS if t.switch)
+    full = ResidualConfig(fine_error=True, command_lag=True, previous_residual=True, history=2)
+    for cfg in (LEGACY_CONFIG, DEFAULT_CONFIG, full):
+        terms = cfg.observation_terms()
+        widths = [t.width_in(cfg) for t in terms]
+        assert all(widths) and sum(widths) == cfg.observation_size
+        high = np.concatenate([np.full(w, t.bound) for t, w in zip(terms, widths, strict=True)])
+        np.testing.assert_array_equal(cfg.observation_space().high, high.astype(np.float32))
+        core = core_with(cfg)
+        aug = core.observe(plant_obs(), np.ones(2, dtype=bool))
+        assert aug.shape == (2, cfg.observation_size)
+    assert [t.name for t in LEGACY_CONFIG.observation_terms()][-2:] == ["base_force", "estimate"]
+
+
+def test_docstring_table_is_generated_from_the_terms():
+    import agents.residual_env as E
+
+    table = E.observation_table()
+    assert table in E.__doc__
+    assert len(table.splitlines()) == 2 + len(E.OBSERVATION_TERMS)
+    # The default config's previous residual follows the fine error: 28 + 6 = 34.
+    row = next(line for line in table.splitlines() if "`previous_residual`" in line)
+    assert row.startswith("| 34–36 |")
+    assert "| — | `command_lag` |" in table  # not observed by default
 
 
 def test_action_space_is_the_unit_box():
