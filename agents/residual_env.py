@@ -15,11 +15,12 @@ zero with the episode (so a zero action is MSMC exactly):
   slow winch cannot turn a fast residual into an oscillation;
 - a rate limit, |r_t − r_{t−1}| ≤ ``rate_limit`` · dt per axis (action units per s).
 
-The reward is the plant's (``CableRobot-v0``: −‖e‖/e_s − w_tv · tension variation)
-minus ``rate_weight`` · Σ_k |r_t,k − r_{t−1,k}|, a penalty on the residual's own rate,
-and, with ``log_error`` = e0 > 0, minus log(1 + ‖e‖/e0) (true error): a relative error
-term, because MSMC's error spans sub-millimetre (steady wind) to centimetres (reaching)
-and the residual is scored by ratios to MSMC.
+The reward, :meth:`ResidualCore.residual_reward`, is the plant's (``CableRobot-v0``'s,
+computed by :mod:`cable_env.task.reward`: −‖e‖/e_s − w_tv · tension variation) minus
+``rate_weight`` · Σ_k |r_t,k − r_{t−1,k}|, a penalty on the residual's own rate, and,
+with ``log_error`` = e0 > 0, minus log(1 + ‖e‖/e0) (true error): a relative error term,
+because MSMC's error spans sub-millimetre (steady wind) to centimetres (reaching) and
+the residual is scored by ratios to MSMC.
 
 The observation (``ResidualConfig.observation_size`` entries, float32) is the list of
 named terms :data:`OBSERVATION_TERMS`; each is present when its ``ResidualConfig``
@@ -458,6 +459,22 @@ class ResidualCore:
             terms = terms + np.log1p(np.asarray(error_m, dtype=float) / self.config.log_error)
         return terms
 
+    def residual_reward(
+        self,
+        plant_reward: np.ndarray,
+        error_m: np.ndarray,
+        restarting: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """The residual task's reward (N,) from the plant's (:mod:`cable_env.task.reward`).
+
+        The plant's reward minus :meth:`reward_terms` of the true error ``error_m`` (m);
+        robots ``restarting`` (an autoreset step, their action unused) keep the plant's.
+        """
+        terms = self.reward_terms(error_m)
+        if restarting is not None:
+            terms = np.where(restarting, 0.0, terms)
+        return plant_reward - terms
+
     def act(self, action: np.ndarray) -> np.ndarray:
         """Tension actions (N, 4) for agent actions (N, 3) on the last observed step.
 
@@ -603,7 +620,9 @@ class CableRobotResidualEnv(gym.Env):
             raise ValueError("action contains NaN or inf; actions must be finite")
         tension = self.core.act(a[None])
         obs, reward, terminated, truncated, info = self.plant.step(tension[0])
-        reward = float(reward - self.core.reward_terms(np.array([info["error_m"]]))[0])
+        reward = float(
+            self.core.residual_reward(np.array([reward]), np.array([info["error_m"]]))[0]
+        )
         residual = self.core.residual[0] * self.core.scale
         aug = self.core.observe(obs[None])
         return aug[0], reward, terminated, truncated, self._info(info, residual)
@@ -700,7 +719,7 @@ class CableRobotResidualVectorEnv(VectorEnv):
         error = info["error_m"]
         if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
             error = np.where(done, info["final_info"]["error_m"], error)  # the ending state
-        rewards = rewards - np.where(restarting, 0.0, self.core.reward_terms(error))
+        rewards = self.core.residual_reward(rewards, error, restarting)
         residual = np.where(restarting[:, None], 0.0, self.core.residual * self.core.scale)
         if self.autoreset_mode == AutoresetMode.SAME_STEP:
             if done.any():

@@ -416,6 +416,19 @@ def test_reward_terms_are_the_rate_penalty_plus_the_log_error():
     np.testing.assert_allclose(plain.reward_terms(np.array([0.5, 1.0])), [0.25, 0.0])
 
 
+def test_residual_reward_subtracts_the_terms_except_for_restarting_robots():
+    core = core_with(ResidualConfig(rate_weight=1.0, log_error=0.002))
+    core.observe(plant_obs(), np.ones(2, dtype=bool))
+    core.act(np.array([[0.5, 0.0, 0.0], [0.0, -0.5, 0.0]]))
+    plant, error = np.array([-1.0, -2.0]), np.array([0.002, 0.004])
+    terms = core.reward_terms(error)
+    np.testing.assert_array_equal(core.residual_reward(plant, error), plant - terms)
+    restarting = np.array([False, True])
+    np.testing.assert_array_equal(
+        core.residual_reward(plant, error, restarting), [plant[0] - terms[0], plant[1]]
+    )
+
+
 # ------------------------------------------------------------------------ the envs
 def test_env_helpers_read_mappings_over_the_defaults():
     assert _config(None) is DEFAULT_CONFIG
