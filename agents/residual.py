@@ -25,6 +25,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from agents.residual_env import (
     FORCE_SCALE,
     LEGACY_CONFIG,
+    RESIDUAL_SCALE,
     CableRobotResidualVectorEnv,
     ResidualConfig,
     ResidualCore,
@@ -43,8 +44,6 @@ __all__ = [
     "saved_residual_config",
     "zero_last_layer",
 ]
-
-RESIDUAL_SCALE = 20.0  # N of force per unit of residual action
 
 
 def saved_residual_config(model: Any, scale: float | None = None) -> ResidualConfig:
@@ -263,9 +262,7 @@ def load_residual_policy(
         model = algorithm_class(algo).load(path, device="cpu")
     except Exception as exc:  # SB3 and torch raise any type on a damaged file
         raise ValueError(f"{path}: cannot load the {algo} model ({_first_line(exc)})") from None
-    config = getattr(model, "residual_config", {}) or {}
-    scale = float(scale if scale is not None else config.get("residual_scale", RESIDUAL_SCALE))
-    policy = ResidualPolicy(model, params, dt, scale)
+    policy = ResidualPolicy(model, params, dt, scale)  # the task saved with the model
     _check_model_spaces(path, model, policy)
     return policy
 

@@ -67,6 +67,7 @@ __all__ = [
     "DEFAULT_TASK",
     "LEGACY_CONFIG",
     "OBSERVATION_TERMS",
+    "RESIDUAL_SCALE",
     "CableRobotResidualEnv",
     "CableRobotResidualVectorEnv",
     "ObservationInputs",
@@ -83,13 +84,14 @@ RATE_GAIN = 10.0  # s/m: and its rate in units of 0.1 m/s
 EXTRA_LIMIT = 10.0  # bound of the rescaled and the extra observation groups
 FINE_ERROR_GAIN = 1000.0  # 1/m: the fine error group is in mm (MSMC tracks to < 1 mm)
 FINE_RATE_GAIN = 100.0  # s/m: and its rate in cm/s
+RESIDUAL_SCALE = 20.0  # N per unit of residual action: the default, and legacy models'
 
 
 @dataclass(frozen=True)
 class ResidualConfig:
     """How the residual is shaped, penalised and observed."""
 
-    scale: float = 20.0  # N of force per unit of residual action
+    scale: float = RESIDUAL_SCALE  # N of force per unit of residual action
     filter_tau: float = 0.0  # s; time constant of the residual low-pass (0: none)
     rate_limit: float = 0.0  # 1/s; bound on |Δr|/dt per axis, action units (0: none)
     rate_weight: float = 0.0  # reward weight of Σ_k |r_t,k − r_{t−1,k}|

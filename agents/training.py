@@ -213,7 +213,7 @@ def validate(
 
 def _with_defaults(cfg: dict[str, Any]) -> dict[str, Any]:
     cfg.setdefault("n_envs", 16)
-    cfg.setdefault("residual_scale", 20.0)
+    cfg.setdefault("residual_scale", RESIDUAL_SCALE)
     cfg.setdefault("eval_freq", 50_000)
     cfg.setdefault("eval_seeds", [10_000, 10_001])
     cfg.setdefault("checkpoint_freq", 100_000)
