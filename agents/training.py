@@ -16,6 +16,11 @@ Training draws episodes from the train split (including the seeded random-gust
 generator); model selection runs the deterministic policy through the shared evaluator
 on the train scenarios with validation seeds disjoint from the training and test seeds.
 
+Validation and checkpoints are SB3 callbacks (:class:`ValidationCallback`, an
+``EvalCallback``; :class:`RunCheckpointCallback`, a ``CheckpointCallback``), run every
+``eval_freq`` and ``checkpoint_freq`` steps rounded up to whole vector steps of
+``n_envs`` robots, as SB3 counts its callback calls.
+
 A folder belongs to one run, settings are checked before it is touched, every file is
 written atomically, and Ctrl-C leaves a checkpoint (see :mod:`agents.runs`).
 """
@@ -34,6 +39,7 @@ from typing import Any
 
 import numpy as np
 import yaml
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 
 from agents import runs
 from agents.residual import (
@@ -52,7 +58,14 @@ from cable_env.scenarios import scenario_names
 from cable_env.sim.params import PlantParams
 from cable_env.task.reward import TaskParams
 
-__all__ = ["TrainArgs", "load_config", "train"]
+__all__ = [
+    "ProgressCallback",
+    "RunCheckpointCallback",
+    "TrainArgs",
+    "ValidationCallback",
+    "load_config",
+    "train",
+]
 
 # Keys of a config file that are ours; everything under "hyperparameters" goes to SB3.
 CONFIG_KEYS = {
@@ -304,6 +317,118 @@ def train(args: TrainArgs) -> Path:
         raise
 
 
+class ValidationCallback(EvalCallback):
+    """SB3's ``EvalCallback`` with the project's validation in place of the mean reward.
+
+    Every ``eval_freq`` steps (rounded up to whole vector steps, as SB3 counts calls)
+    :func:`validate` scores the deterministic policy on held-out train seeds; a lower
+    ``score`` than the best so far writes ``best_model.zip`` and ``best.json`` (its
+    result and step), atomically. A resumed run starts from the best in ``best.json``.
+    SB3's ``best_mean_reward`` and ``last_mean_reward`` hold negated scores, so its
+    ``callback_on_new_best`` and ``callback_after_eval`` work as usual.
+    """
+
+    def __init__(
+        self, cfg: dict[str, Any], params: PlantParams, dt: float, out: Path, env: Any
+    ) -> None:
+        # ``env`` (the training env) only satisfies EvalCallback: it is never stepped here,
+        # validation runs the shared evaluator on the train scenarios.
+        every = _calls(cfg["eval_freq"], int(cfg["n_envs"]))
+        super().__init__(env, eval_freq=every, best_model_save_path=str(out), verbose=0)
+        self.cfg, self.params, self.dt = cfg, params, dt
+        self.best_file = Path(out) / "best.json"
+        found = self.best_file.exists()
+        self.best = json.loads(self.best_file.read_text()) if found else {"score": None}
+        if self.best.get("score") is not None:
+            self.best_mean_reward = -float(self.best["score"])
+        self.reference = msmc_reference(cfg, params, dt)
+        self.eval_time = 0.0  # s spent in validation during training
+
+    def validate(self, model: Any) -> dict[str, float]:
+        """:func:`validate` of ``model`` against this run's MSMC reference."""
+        return validate(model, self.cfg, self.params, self.dt, self.reference)
+
+    def record(self, model: Any, result: dict[str, float], step: int) -> bool:
+        """Keep ``model`` as the best if its ``result`` beats the best; whether it did."""
+        if self.best.get("score") is not None and not result["score"] < self.best["score"]:
+            return False
+        self.best.update(result, step=step)
+        self.best_mean_reward = -result["score"]
+        runs.save_model(model, Path(self.best_model_save_path) / "best_model.zip")
+        write_atomic(self.best_file, json.dumps(self.best, indent=2) + "\n")
+        return True
+
+    def _on_step(self) -> bool:
+        if not (self.eval_freq > 0 and self.n_calls % self.eval_freq == 0):
+            return True
+        t0 = time.perf_counter()
+        result = self.validate(self.model)
+        self.eval_time += time.perf_counter() - t0
+        for key, value in result.items():
+            self.logger.record(f"eval/train_seeds_{key}", value)
+        self.last_mean_reward = -result["score"]
+        going = True
+        new_best = self.record(self.model, result, self.num_timesteps)
+        if new_best and self.callback_on_new_best is not None:
+            going = self.callback_on_new_best.on_step()
+        if self.callback is not None:
+            going = going and self._on_event()
+        return going
+
+
+class RunCheckpointCallback(CheckpointCallback):
+    """SB3's ``CheckpointCallback``, writing through :func:`agents.runs.save_checkpoint`.
+
+    That writes atomically, the replay buffer first, under the names ``--resume`` reads
+    (``ckpt_<steps>_steps.zip`` and ``ckpt_<steps>_steps_replay_buffer.pkl``).
+    """
+
+    def __init__(self, save_freq: int, folder: Path) -> None:
+        super().__init__(save_freq, str(folder), name_prefix="ckpt", save_replay_buffer=True)
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.save_freq == 0:
+            runs.save_checkpoint(self.model, Path(self.save_path), self.num_timesteps)
+        return True
+
+
+class ProgressCallback(BaseCallback):
+    """A tqdm bar of the run's steps on stderr, off when stderr is not a terminal.
+
+    (SB3's ``ProgressBarCallback`` needs ``rich``, not a dependency here, and counts
+    only the steps of this session, not those of the run being resumed.)
+    """
+
+    def __init__(self, total: int, desc: str) -> None:
+        super().__init__()
+        self.total, self.desc, self.bar = total, desc, None
+
+    def _on_training_start(self) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(
+            total=self.total,
+            initial=self.model.num_timesteps,
+            unit="step",
+            desc=self.desc,
+            file=sys.stderr,
+            disable=None,
+        )
+
+    def _on_step(self) -> bool:
+        if self.bar is not None:
+            self.bar.update(self.model.num_timesteps - self.bar.n)
+        return True
+
+    def _on_training_end(self) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
 def _train(
     args: TrainArgs,
     cfg: dict[str, Any],
@@ -312,14 +437,45 @@ def _train(
 ) -> Path:
     """The training itself; ``started`` gets an entry once the first step is taken."""
     import torch
-    from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.noise import NormalActionNoise
-    from stable_baselines3.common.utils import set_random_seed
-    from stable_baselines3.common.vec_env import VecMonitor
 
     out = Path(args.out)
-    ckpt_dir = out / "checkpoints"
-    latest = candidates[0] if candidates else None
+    _record_run(args, cfg, out)
+    torch.set_num_threads(int(cfg["torch_threads"]))
+    # A resumed run continues with fresh episodes and noise, not a replay of its start.
+    seed = args.seed + (candidates[0][1] if args.resume else 0)
+    env = _training_env(cfg, seed)
+    model = _model(args, cfg, env, candidates)
+    # CAPS acts through an optimiser hook, which a saved model does not carry: install it
+    # on fresh and resumed models alike.
+    install_caps(model, CapsConfig.from_mapping(cfg.get("caps")), seed)
+    params, dt = env.venv.nominal_params, env.venv.dt
+    validation = ValidationCallback(cfg, params, dt, out, model.get_env())
+    wall = _learn(model, args, _callbacks(args, cfg, validation), started)
+    _finish(model, env, validation, out, wall)
+    env.close()
+    return out
+
+
+def _finish(
+    model: Any, env: ResidualVecEnv, validation: ValidationCallback, out: Path, wall: float
+) -> None:
+    """The last checkpoint, model.zip, the best model if none was validated, profile.json."""
+    runs.save_checkpoint(model, out / "checkpoints", model.num_timesteps)
+    runs.save_model(model, out / "model.zip")
+    if validation.best.get("score") is None:  # no validation yet: the final model is the best
+        validation.record(model, validation.validate(model), model.num_timesteps)
+    profile = {
+        "timesteps": model.num_timesteps,
+        "wall_s": round(wall, 2),
+        "simulation_s": round(env.env_time, 2),
+        "validation_s": round(validation.eval_time, 2),
+        "simulation_fraction": round(env.env_time / wall, 4) if wall > 0 else None,
+    }
+    write_atomic(out / "profile.json", json.dumps(profile, indent=2) + "\n")
+
+
+def _record_run(args: TrainArgs, cfg: dict[str, Any], out: Path) -> None:
+    """config.yaml (a fresh run), args.json (or args_resume_<time>.json), command.txt."""
     if not args.resume:
         out.mkdir(parents=True, exist_ok=True)
         write_atomic(out / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
@@ -330,130 +486,96 @@ def _train(
     previous = (out / "command.txt").read_text("utf-8") if (out / "command.txt").is_file() else ""
     write_atomic(out / "command.txt", previous + command + "\n")  # one line per (re)start
 
-    torch.set_num_threads(int(cfg["torch_threads"]))
-    # A resumed run continues with fresh episodes and noise, not a replay of its start.
-    seed = args.seed + (latest[1] if args.resume else 0)
+
+def _training_env(cfg: dict[str, Any], seed: int) -> ResidualVecEnv:
+    """The seeded SB3 vector env of the config's residual task and scenario pool."""
+    from stable_baselines3.common.utils import set_random_seed
+
     set_random_seed(seed)
     task = TaskParams(**cfg.get("task", {}))
     shaping = residual_config(cfg)
     env = ResidualVecEnv(int(cfg["n_envs"]), train_scenarios(cfg), shaping.scale, task, shaping)
     env.seed(seed)
-    venv = VecMonitor(env)
-    cls = algorithm_class(args.algo)
+    return env
+
+
+def _model(
+    args: TrainArgs, cfg: dict[str, Any], env: ResidualVecEnv, candidates: list[tuple[Path, int]]
+) -> Any:
+    """The newest loadable checkpoint (``--resume``) or a fresh model that starts as MSMC.
+
+    A fresh model carries its residual task as ``model.residual_config`` (saved with it).
+    """
+    from stable_baselines3.common.noise import NormalActionNoise
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    cls, venv, tb = algorithm_class(args.algo), VecMonitor(env), str(Path(args.out) / "tb")
     if args.resume:
         model, _, _ = runs.load_checkpoint(
-            cls, candidates, env=venv, device="cpu", tensorboard_log=str(out / "tb")
+            cls, candidates, env=venv, device="cpu", tensorboard_log=tb
         )
-    else:
-        hyper = dict(cfg.get("hyperparameters", {}))
-        if args.algo == "td3" and "action_noise_std" in hyper:
-            std = float(hyper.pop("action_noise_std"))
-            hyper["action_noise"] = NormalActionNoise(np.zeros(3), std * np.ones(3))
-        model = cls(
-            "MlpPolicy",
-            venv,
-            seed=args.seed,
-            device="cpu",
-            verbose=0,
-            tensorboard_log=str(out / "tb"),
-            policy_kwargs=cfg.get("policy_kwargs"),
-            **hyper,
-        )
-        zero_last_layer(model, cfg["initial_log_std"])
-        model.residual_config = {
-            "residual_scale": shaping.scale,
-            "base": "msmc",
-            "residual": asdict(shaping),
-        }
-    # CAPS acts through an optimiser hook, which a saved model does not carry: install it
-    # on fresh and resumed models alike.
-    install_caps(model, CapsConfig.from_mapping(cfg.get("caps")), seed)
-    params, dt = env.venv.nominal_params, env.venv.dt
-    best_file = out / "best.json"
-    best = json.loads(best_file.read_text()) if best_file.exists() else {"score": None}
-    reference = msmc_reference(cfg, params, dt)
+        return model
+    hyper = dict(cfg.get("hyperparameters", {}))
+    if args.algo == "td3" and "action_noise_std" in hyper:
+        std = float(hyper.pop("action_noise_std"))
+        hyper["action_noise"] = NormalActionNoise(np.zeros(3), std * np.ones(3))
+    model = cls(
+        "MlpPolicy",
+        venv,
+        seed=args.seed,
+        device="cpu",
+        verbose=0,
+        tensorboard_log=tb,
+        policy_kwargs=cfg.get("policy_kwargs"),
+        **hyper,
+    )
+    zero_last_layer(model, cfg["initial_log_std"])
+    shaping = residual_config(cfg)
+    model.residual_config = {
+        "residual_scale": shaping.scale,
+        "base": "msmc",
+        "residual": asdict(shaping),
+    }
+    return model
 
-    class Periodic(BaseCallback):
-        """Validation on held-out train seeds, checkpoints and a progress bar."""
 
-        def __init__(self) -> None:
-            super().__init__()
-            self.next_eval = model.num_timesteps + cfg["eval_freq"]
-            self.next_ckpt = model.num_timesteps + cfg["checkpoint_freq"]
-            self.bar = None
-            self.eval_time = 0.0
+def _callbacks(args: TrainArgs, cfg: dict[str, Any], validation: ValidationCallback):
+    """Validation, periodic checkpoints and (with ``args.progress``) a progress bar."""
+    from stable_baselines3.common.callbacks import CallbackList
 
-        def _on_training_start(self) -> None:
-            if args.progress:
-                from tqdm import tqdm
+    every = _calls(cfg["checkpoint_freq"], int(cfg["n_envs"]))
+    parts = [validation, RunCheckpointCallback(every, Path(args.out) / "checkpoints")]
+    if args.progress:
+        parts.append(ProgressCallback(args.timesteps, args.algo))
+    return CallbackList(parts)
 
-                self.bar = tqdm(
-                    total=args.timesteps,
-                    initial=model.num_timesteps,
-                    unit="step",
-                    desc=f"{args.algo}",
-                    file=sys.stderr,
-                    disable=None,
-                )
 
-        def _on_step(self) -> bool:
-            n = self.model.num_timesteps
-            if self.bar is not None:
-                self.bar.update(n - self.bar.n)
-            if n >= self.next_eval:
-                self.next_eval += cfg["eval_freq"]
-                t0 = time.perf_counter()
-                result = validate(self.model, cfg, params, dt, reference)
-                self.eval_time += time.perf_counter() - t0
-                for key, value in result.items():
-                    self.logger.record(f"eval/train_seeds_{key}", value)
-                if best.get("score") is None or result["score"] < best["score"]:
-                    best.update(result, step=n)
-                    runs.save_model(self.model, out / "best_model.zip")
-                    write_atomic(best_file, json.dumps(best, indent=2) + "\n")
-            if n >= self.next_ckpt:
-                self.next_ckpt += cfg["checkpoint_freq"]
-                self._checkpoint(n)
-            return True
+def _learn(model: Any, args: TrainArgs, callbacks: Any, started: list[bool]) -> float:
+    """Train up to ``args.timesteps``; the wall time (s).
 
-        def _checkpoint(self, n: int) -> None:
-            runs.save_checkpoint(self.model, ckpt_dir, n)
-
-        def _on_training_end(self) -> None:
-            if self.bar is not None:
-                self.bar.close()
-
-    callback = Periodic()
-    remaining = args.timesteps - model.num_timesteps
+    Ctrl-C writes a checkpoint at the step reached (for ``--resume``) and raises
+    :class:`agents.runs.TrainingInterrupted`.
+    """
     t0 = time.perf_counter()
     started.append(True)
     try:
         model.learn(
-            total_timesteps=remaining,
-            callback=callback,
+            total_timesteps=args.timesteps - model.num_timesteps,
+            callback=callbacks,
             reset_num_timesteps=not args.resume,
             tb_log_name="run",
         )
     except KeyboardInterrupt:
-        # Keep what was learnt: a checkpoint at the step reached, for --resume. A second
-        # Ctrl-C during this save leaves the earlier checkpoints as they were.
-        callback._on_training_end()
-        path = runs.save_checkpoint(model, ckpt_dir, model.num_timesteps)
+        # Keep what was learnt. A second Ctrl-C during this save leaves the earlier
+        # checkpoints as they were.
+        for part in callbacks.callbacks:
+            if isinstance(part, ProgressCallback):
+                part.close()
+        path = runs.save_checkpoint(model, Path(args.out) / "checkpoints", model.num_timesteps)
         raise runs.TrainingInterrupted(path, model.num_timesteps) from None
-    wall = time.perf_counter() - t0
-    runs.save_checkpoint(model, ckpt_dir, model.num_timesteps)
-    runs.save_model(model, out / "model.zip")
-    if best.get("score") is None:  # no validation happened yet: the final model is the best
-        best.update(validate(model, cfg, params, dt, reference), step=model.num_timesteps)
-        runs.save_model(model, out / "best_model.zip")
-        write_atomic(best_file, json.dumps(best, indent=2) + "\n")
-    profile = {
-        "timesteps": model.num_timesteps,
-        "wall_s": round(wall, 2),
-        "simulation_s": round(env.env_time, 2),
-        "validation_s": round(callback.eval_time, 2),
-        "simulation_fraction": round(env.env_time / wall, 4) if wall > 0 else None,
-    }
-    write_atomic(out / "profile.json", json.dumps(profile, indent=2) + "\n")
-    env.close()
-    return out
+    return time.perf_counter() - t0
+
+
+def _calls(steps: int, n_envs: int) -> int:
+    """Callback calls (vector steps of ``n_envs`` robots) of at least ``steps`` steps."""
+    return max(1, -(-int(steps) // n_envs))
