@@ -317,12 +317,35 @@ def train(args: TrainArgs) -> Path:
         raise
 
 
+class StepSchedule:
+    """Due at the first call where the run's step count reaches ``start + k · every``
+    (robot-steps; ``start`` is the count when this session's training began).
+
+    SB3's callbacks count calls (vector steps) instead, which would move the steps at
+    which a run is validated, and so the model it ships (1 000 000 → 1 000 192 with 64
+    robots per vector step).
+    """
+
+    def __init__(self, every: int) -> None:
+        self.every = int(every)
+        self.next = 0
+
+    def start(self, steps: int) -> None:
+        self.next = steps + self.every
+
+    def due(self, steps: int) -> bool:
+        if self.every <= 0 or steps < self.next:
+            return False
+        self.next += self.every
+        return True
+
+
 class ValidationCallback(EvalCallback):
     """SB3's ``EvalCallback`` with the project's validation in place of the mean reward.
 
-    Every ``eval_freq`` steps (rounded up to whole vector steps, as SB3 counts calls)
-    :func:`validate` scores the deterministic policy on held-out train seeds; a lower
-    ``score`` than the best so far writes ``best_model.zip`` and ``best.json`` (its
+    Every ``eval_freq`` robot-steps (:class:`StepSchedule`) :func:`validate` scores the
+    deterministic policy on held-out train seeds; a lower ``score`` than the best so far
+    writes ``best_model.zip`` and ``best.json`` (its
     result and step), atomically. A resumed run starts from the best in ``best.json``.
     SB3's ``best_mean_reward`` and ``last_mean_reward`` hold negated scores, so its
     ``callback_on_new_best`` and ``callback_after_eval`` work as usual.
@@ -333,8 +356,10 @@ class ValidationCallback(EvalCallback):
     ) -> None:
         # ``env`` (the training env) only satisfies EvalCallback: it is never stepped here,
         # validation runs the shared evaluator on the train scenarios.
-        every = _calls(cfg["eval_freq"], int(cfg["n_envs"]))
-        super().__init__(env, eval_freq=every, best_model_save_path=str(out), verbose=0)
+        super().__init__(
+            env, eval_freq=int(cfg["eval_freq"]), best_model_save_path=str(out), verbose=0
+        )
+        self.schedule = StepSchedule(self.eval_freq)
         self.cfg, self.params, self.dt = cfg, params, dt
         self.best_file = Path(out) / "best.json"
         found = self.best_file.exists()
@@ -358,8 +383,12 @@ class ValidationCallback(EvalCallback):
         write_atomic(self.best_file, json.dumps(self.best, indent=2) + "\n")
         return True
 
+    def _init_callback(self) -> None:
+        super()._init_callback()
+        self.schedule.start(self.model.num_timesteps)
+
     def _on_step(self) -> bool:
-        if not (self.eval_freq > 0 and self.n_calls % self.eval_freq == 0):
+        if not self.schedule.due(self.model.num_timesteps):
             return True
         t0 = time.perf_counter()
         result = self.validate(self.model)
@@ -385,10 +414,15 @@ class RunCheckpointCallback(CheckpointCallback):
 
     def __init__(self, save_freq: int, folder: Path) -> None:
         super().__init__(save_freq, str(folder), name_prefix="ckpt", save_replay_buffer=True)
+        self.schedule = StepSchedule(save_freq)  # robot-steps, as validation
+
+    def _init_callback(self) -> None:
+        super()._init_callback()
+        self.schedule.start(self.model.num_timesteps)
 
     def _on_step(self) -> bool:
-        if self.n_calls % self.save_freq == 0:
-            runs.save_checkpoint(self.model, Path(self.save_path), self.num_timesteps)
+        if self.schedule.due(self.model.num_timesteps):
+            runs.save_checkpoint(self.model, Path(self.save_path), self.model.num_timesteps)
         return True
 
 
@@ -543,7 +577,7 @@ def _callbacks(args: TrainArgs, cfg: dict[str, Any], validation: ValidationCallb
     """Validation, periodic checkpoints and (with ``args.progress``) a progress bar."""
     from stable_baselines3.common.callbacks import CallbackList
 
-    every = _calls(cfg["checkpoint_freq"], int(cfg["n_envs"]))
+    every = int(cfg["checkpoint_freq"])
     parts = [validation, RunCheckpointCallback(every, Path(args.out) / "checkpoints")]
     if args.progress:
         parts.append(ProgressCallback(args.timesteps, args.algo))
@@ -574,8 +608,3 @@ def _learn(model: Any, args: TrainArgs, callbacks: Any, started: list[bool]) -> 
         path = runs.save_checkpoint(model, Path(args.out) / "checkpoints", model.num_timesteps)
         raise runs.TrainingInterrupted(path, model.num_timesteps) from None
     return time.perf_counter() - t0
-
-
-def _calls(steps: int, n_envs: int) -> int:
-    """Callback calls (vector steps of ``n_envs`` robots) of at least ``steps`` steps."""
-    return max(1, -(-int(steps) // n_envs))

@@ -186,3 +186,19 @@ def test_config_rejects_bad_residual_and_caps_blocks(tmp_path):
         path.write_text(yaml.safe_dump({"algo": "ppo", **block}))
         with pytest.raises(ValueError, match=needle):
             load_config("ppo", path)
+
+
+def test_validation_and_checkpoints_fall_due_by_robot_steps_not_by_calls():
+    """64 robots per vector step, every 250 000 steps: due at the first vector step at or
+    past 250 000, 500 000, … from the session's start, as the shipped runs were validated
+    (SB3's call counting would drift to 1 000 192 by the fourth)."""
+    from agents.training import StepSchedule
+
+    schedule = StepSchedule(250_000)
+    schedule.start(0)
+    due = [n for n in range(64, 1_000_064 + 1, 64) if schedule.due(n)]
+    assert due == [250_048, 500_032, 750_016, 1_000_000]
+    resumed = StepSchedule(100)
+    resumed.start(1_000)
+    assert [n for n in range(1_030, 1_400, 30) if resumed.due(n)] == [1_120, 1_210, 1_300]
+    assert not StepSchedule(0).due(10**9)

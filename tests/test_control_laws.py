@@ -37,7 +37,7 @@ DRAG_GAIN = 0.5 * P.air_density * P.drag_coefficient * P.area  # kg/m, ½ ρ C_d
 
 # ------------------------------------------------------------------ observations
 def pack(f: dict[str, np.ndarray]) -> np.ndarray:
-    """Raw observations (N, 22) from SI fields, by the table of ``cable_env/task/observation.py``."""
+    """Raw observations (N, 22) from SI fields, by the table in ``cable_env.task.observation``."""
     n = len(f["error"])
     obs = np.zeros((n, 22))
     obs[:, 0:3] = f["error"]  # m
