@@ -74,8 +74,8 @@ TARGETS = {
     "dynamics": Target(
         "cable_env/sim/dynamics.py",
         (
-            "tests/test_physics.py",
-            "tests/test_seams.py",
+            "tests/test_dynamics.py",
+            "tests/test_dynamics_episode.py",
             "-k",
             "physics or solve_ivp or cable or static",
         ),
@@ -84,7 +84,7 @@ TARGETS = {
     "wind": Target(
         "cable_env/sim/wind.py",
         (
-            "tests/test_seams.py",
+            "tests/test_wind_episode.py",
             "tests/test_wind.py",
             "-k",
             # the turbulence statistics (their filters live in turbulence.py) take minutes
@@ -98,9 +98,10 @@ TARGETS = {
     "geometry": Target(
         "cable_env/sim/geometry.py",
         (
-            "tests/test_physics.py",
+            "tests/test_dynamics.py",
             "tests/test_baselines.py",
-            "tests/test_seams.py",
+            "tests/test_geometry.py",
+            "tests/test_observer.py",
             "-k",
             "jacobian or geometry or (observer and not paper)",
         ),
@@ -110,8 +111,8 @@ TARGETS = {
         "cable_env/sim/allocation.py",
         (
             "tests/test_allocation.py",
-            "tests/test_physics.py",
-            "tests/test_seams.py",
+            "tests/test_dynamics.py",
+            "tests/test_dynamics_episode.py",
             "-k",
             "static or alloc or cable or bounded or feasible",
         ),
@@ -119,14 +120,14 @@ TARGETS = {
     ),
     "observer": Target(
         "baselines/observer.py",
-        ("tests/test_baselines.py", "tests/test_seams.py", "-k", "observer"),
+        ("tests/test_baselines.py", "tests/test_observer.py", "-k", "observer"),
     ),
     "controllers": Target(
         "baselines/controllers.py",
         (
-            "tests/test_control_laws.py",
+            "tests/test_controllers.py",
             "tests/test_baselines.py",
-            "tests/test_seams.py",
+            "tests/test_controllers_msmc.py",
             "-k",
             "control_laws or baselines or msmc",
         ),
@@ -141,7 +142,7 @@ TARGETS = {
     "residual": Target(
         "agents/residual.py",
         (
-            "tests/test_residual_core.py",
+            "tests/test_residual.py",
             "tests/test_agents.py",
             "tests/test_residual_env.py",
             "-k",
@@ -152,7 +153,7 @@ TARGETS = {
     "residual_env": Target(
         "agents/residual_env.py",
         (
-            "tests/test_residual_core.py",
+            "tests/test_residual.py",
             "tests/test_residual_env.py",
             "tests/test_smoothness.py",
         ),
