@@ -47,7 +47,8 @@ from agents.residual import (
 from agents.residual_env import LEGACY_CONFIG, ResidualConfig
 from agents.smoothness import CapsConfig, install_caps
 from cable_env.bench.evaluation import rollout
-from cable_env.bench.reporting import git_sha, write_atomic
+from cable_env.bench.provenance import git_sha
+from cable_env.bench.reporting import write_atomic
 from cable_env.scenarios import scenario_names
 from cable_env.sim.params import PlantParams
 from cable_env.task.reward import TaskParams

@@ -40,7 +40,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import time
 import zlib
@@ -51,6 +50,7 @@ import numpy as np
 from baselines import make_policy, policy_names
 from cable_env.bench.evaluation import rollout
 from cable_env.bench.files import write_atomic
+from cable_env.bench.provenance import git_sha
 from cable_env.scenarios import resolve_scenario, scenario_names
 from cable_env.sim.params import PlantParams
 
@@ -191,15 +191,6 @@ def tune_mpc(name, scenarios, params, dt):
     return {**best, "position_weight": 1e6}, best_j, best_rmse, best_tv, table
 
 
-def git_sha() -> str:
-    try:
-        return subprocess.run(
-            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def write(args, scenarios, gains, report, grids) -> None:
     """Write the json atomically (after every policy, so a stopped run keeps its work)."""
     doc = {
@@ -208,7 +199,7 @@ def write(args, scenarios, gains, report, grids) -> None:
         # compose into the file the full command writes.
         "command": "python scripts/tune_baselines.py",
         "last_command": " ".join([os.path.basename(sys.executable), *sys.argv]),
-        "git_sha": git_sha(),
+        "git_sha": git_sha() or "unknown",
         "train_scenarios": scenarios,
         "tuning_seeds": list(TUNING_SEEDS),
         "tv_weight_m_per_n_per_s": TV_WEIGHT,

@@ -16,7 +16,6 @@ import csv
 import io
 import json
 import platform
-import subprocess
 from collections.abc import Mapping, Sequence
 from importlib import metadata
 from pathlib import Path
@@ -24,6 +23,7 @@ from typing import Any
 
 from cable_env.bench import files, scoring
 from cable_env.bench.figures import plot_pareto, plot_scenario
+from cable_env.bench.provenance import git_sha
 
 __all__ = [
     "format_table",
@@ -55,21 +55,6 @@ def write_atomic(path: str | Path, text: str | bytes) -> Path:
     return files.write_atomic(path, text)
 
 
-def git_sha() -> str:
-    try:
-        res = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            capture_output=True,
-            text=True,
-            cwd=Path(__file__).resolve().parent,
-            check=True,
-            timeout=10,
-        )
-        return res.stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-
-
 def run_meta(seeds: Sequence[int], scenario_hashes: Mapping[str, str]) -> dict[str, Any]:
     """Provenance of a result: code version, package versions, seeds, scenario digests."""
     versions = {}
@@ -79,7 +64,7 @@ def run_meta(seeds: Sequence[int], scenario_hashes: Mapping[str, str]) -> dict[s
         except metadata.PackageNotFoundError:
             versions[name] = None
     return {
-        "git_sha": git_sha(),
+        "git_sha": git_sha() or "unknown",
         "python": platform.python_version(),
         "packages": versions,
         "seeds": [int(s) for s in seeds],
