@@ -7,17 +7,13 @@ python sweep.py sweep.yaml --address auto         # the running Ray cluster
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 
-class _OneLineParser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:
-        self.exit(2, f"error: {message}\n")
-
-
 def main(argv: list[str] | None = None) -> int:
-    p = _OneLineParser(description=__doc__.splitlines()[0])
+    from cable_env.bench.commandline import OneLineParser
+
+    p = OneLineParser(description=__doc__.splitlines()[0])
     p.add_argument("file", help="sweep YAML (see agents/sweep.py)")
     p.add_argument("--address", help="Ray cluster address (default: start Ray locally)")
     p.add_argument("--num-cpus", type=int, help="CPUs of the local Ray (default: all)")

@@ -6,14 +6,10 @@ python train.py --algo sac --timesteps 500000 --seed 0 --out runs/sac --resume
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
-
-class _OneLineParser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:
-        self.exit(2, f"error: {message}\n")
+NOTHING_WRITTEN = "interrupted before the first training step: nothing was written"
 
 
 def _interrupted_message(out: Path) -> str:
@@ -28,7 +24,12 @@ def _interrupted_message(out: Path) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = _OneLineParser(description=__doc__.splitlines()[0])
+    try:  # importing the simulator takes seconds: a Ctrl-C there is no traceback either
+        from cable_env.bench.commandline import OneLineParser, error_message
+    except KeyboardInterrupt:
+        print(NOTHING_WRITTEN, file=sys.stderr)
+        return 130
+    p = OneLineParser(description=__doc__.splitlines()[0])
     p.add_argument("--algo", required=True, help="sac, td3 or ppo")
     p.add_argument("--timesteps", type=int, required=True, help="total environment steps")
     p.add_argument("--seed", type=int, default=0)
@@ -47,9 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     try:  # importing torch and SB3 takes seconds: a Ctrl-C there is no traceback either
         from agents.runs import NothingToDo, TrainingInterrupted
         from agents.training import TrainArgs, train
-        from cable_env.bench.cli import error_message
     except KeyboardInterrupt:
-        print("interrupted before the first training step: nothing was written", file=sys.stderr)
+        print(NOTHING_WRITTEN, file=sys.stderr)
         return 130
     try:
         out = train(

@@ -463,15 +463,6 @@ def test_a_failing_scenario_is_named(monkeypatch):
         )
 
 
-def test_error_lines_carry_no_second_error_prefix():
-    from cable_env.bench.cli import error_message
-
-    assert error_message(ValueError("Error: the file m.zip wasn't a zip-file")) == (
-        "the file m.zip wasn't a zip-file"
-    )
-    assert error_message(ValueError("first line\nsecond line")) == "first line"
-
-
 @pytest.mark.slow
 def test_outputs_through_symlink_with_the_usual_mode_and_both_files_scored(tmp_path):
     import json

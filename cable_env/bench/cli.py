@@ -17,6 +17,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from cable_env.bench.commandline import OneLineParser, error_message
 from cable_env.bench.evaluation import DEFAULT_SEEDS, evaluate, rollout, scenario_hash
 from cable_env.bench.files import check_output_dir, check_output_file
 from cable_env.bench.memory import memory_available as _memory_available
@@ -35,13 +36,6 @@ PolicyFactory = Callable[..., Any]
 FIGURE_POLICIES = ("smc", "msmc")  # the paper's comparison, drawn beside the evaluated policy
 
 
-class _OneLineParser(argparse.ArgumentParser):
-    """argparse whose errors are a single ``error: ...`` line (exit status 2)."""
-
-    def error(self, message: str) -> None:
-        self.exit(2, f"error: {message}\n")
-
-
 DEFAULT_POLICY = "msmc"
 DEFAULT_PRESET = "tuned"
 DEFAULT_OUT = "leaderboard"
@@ -53,7 +47,7 @@ MEMORY_SHARE = 0.8  # of the memory available now that one evaluation may plan t
 
 def build_parser(description: str) -> argparse.ArgumentParser:
     """The ``evaluate.py`` flags; list-valued flags accumulate when repeated."""
-    p = _OneLineParser(description=description)
+    p = OneLineParser(description=description)
     p.add_argument("--policy", default=None, help=f"policy to evaluate (default: {DEFAULT_POLICY})")
     p.add_argument(
         "--preset",
@@ -250,15 +244,6 @@ def _check_memory(scenarios: Sequence[Any], seeds: Sequence[int], figures: bool)
                 f"{need / 2**30:.1f} GiB of traces, more than the {available / 2**30:.1f} GiB "
                 "available; use fewer seeds or a shorter duration / longer dt"
             )
-
-
-def error_message(exc: BaseException) -> str:
-    """One line for ``error: ...``: the first line of the message, without its own 'Error:'."""
-    text = str(exc).strip() or type(exc).__name__
-    line = text.splitlines()[0].strip()
-    while line.lower().startswith("error:"):
-        line = line[len("error:") :].strip()
-    return line or type(exc).__name__
 
 
 def _is_user_policy(name: str) -> bool:
