@@ -18,11 +18,10 @@ def main(argv: list[str] | None = None) -> int:
         from cable_env.bench.cli import build_parser, run_evaluate
 
         args = build_parser(__doc__.splitlines()[0]).parse_args(argv)
-        from agents.registry import all_policy_names, make_any_policy
     except KeyboardInterrupt:
         print("interrupted: files written before stay as they were", file=sys.stderr)
         return 130
-    return run_evaluate(args, make_any_policy, all_policy_names())
+    return run_evaluate(args)
 
 
 if __name__ == "__main__":

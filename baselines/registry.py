@@ -1,4 +1,8 @@
-"""Named baseline policies and their gain presets."""
+"""Named baseline policies and their gain presets.
+
+:func:`registered_policies` is this package's entry in the ``cable_env.policies``
+entry-point group (``pyproject.toml``), through which the evaluator finds every policy.
+"""
 
 from __future__ import annotations
 
@@ -9,9 +13,18 @@ from typing import Any
 from baselines.controllers import CTC, MSMC, PD, PID, SMC
 from baselines.mpc import MPC
 from baselines.oracle import Oracle
+from cable_env.bench.policies import PolicySpec
 from cable_env.sim.params import PlantParams
 
-__all__ = ["POLICIES", "PRESETS", "make_policy", "policy_names", "tuned_gains"]
+__all__ = [
+    "PAPER_GAINS",
+    "POLICIES",
+    "PRESETS",
+    "make_policy",
+    "policy_names",
+    "registered_policies",
+    "tuned_gains",
+]
 
 # name -> (control law, disturbance handling, description). Disturbance "true" marks the
 # privileged references: they read the env's info and get the true plant.
@@ -127,3 +140,22 @@ def make_policy(
     )
     policy.name = name
     return policy
+
+
+def registered_policies() -> dict[str, PolicySpec]:
+    """The baselines for the registry (entry point ``baselines`` of ``cable_env.policies``)."""
+
+    def builder(name: str):
+        def build(params, dt, *, preset="tuned", true_params=None, **_):
+            return make_policy(name, params=params, dt=dt, preset=preset, true_params=true_params)
+
+        return build
+
+    return {
+        name: PolicySpec(
+            build=builder(name),
+            description=description,
+            presets=PRESETS if name in PAPER_GAINS else ("tuned",),
+        )
+        for name, (_, _, description) in POLICIES.items()
+    }

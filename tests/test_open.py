@@ -108,6 +108,7 @@ def _load_example():
 def test_importing_the_packages_imports_no_heavy_extra():
     code = (
         "import sys, cable_env, baselines, agents, agents.registry, agents.sweep;"
+        "from cable_env.bench import policies; policies.registered();"
         "print(sorted(m for m in ('ray', 'optuna', 'rl_zoo3') if m in sys.modules))"
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
@@ -194,8 +195,8 @@ def test_an_unimportable_user_module_is_one_error_line(tmp_path):
 
 
 def test_only_a_privileged_user_policy_gets_the_true_plant_and_info(tmp_path):
-    from agents.registry import make_any_policy
     from cable_env.bench.evaluation import rollout
+    from cable_env.bench.policies import make_policy
     from cable_env.scenarios import get_scenario
 
     path = tmp_path / "recorders.py"
@@ -204,9 +205,7 @@ def test_only_a_privileged_user_policy_gets_the_true_plant_and_info(tmp_path):
     assert spec.plant != spec.nominal
     seen = {}
     for attr in ("Recorder", "PrivilegedRecorder"):
-        policy = make_any_policy(
-            f"{path}:{attr}", spec.nominal, spec.plant.dt, true_params=spec.plant
-        )
+        policy = make_policy(f"{path}:{attr}", spec.nominal, spec.plant.dt, true_params=spec.plant)
         rollout(policy, spec, [0])
         seen[attr] = (policy.privileged, type(policy.inner).seen)
     privileged, calls = seen["PrivilegedRecorder"]
@@ -218,21 +217,21 @@ def test_only_a_privileged_user_policy_gets_the_true_plant_and_info(tmp_path):
 
 
 def test_sb3_style_returns_and_checked_names(tmp_path):
-    from agents.registry import all_policy_names, make_any_policy
+    from cable_env.bench.policies import load_user_factory, make_policy, policy_names
     from cable_env.scenarios import get_scenario
 
     path = tmp_path / "sb3style.py"
     path.write_text(USER_MODULE)
     spec = get_scenario("paper")
-    policy = make_any_policy(f"{path}:SB3Style", spec.nominal, spec.plant.dt)
+    policy = make_policy(f"{path}:SB3Style", spec.nominal, spec.plant.dt)
     action = policy.predict(np.zeros((3, 22), dtype=np.float32))
     assert action.shape == (3, 4) and action.dtype == np.float32 and np.all(action == 0.5)
     single = policy.predict(np.zeros(22, dtype=np.float32))
     assert single.shape == (4,)  # one observation, one action, as for the built-ins
-    names = all_policy_names([f"{path}:SB3Style"])
-    assert names[-1] == f"{path}:SB3Style" and "msmc" in names
+    assert load_user_factory(f"{path}:SB3Style").__name__ == "SB3Style"
+    assert f"{path}:SB3Style" not in policy_names()  # named on the command line, not registered
     with pytest.raises(ValueError, match="has no 'Absent'"):
-        all_policy_names([f"{path}:Absent"])
+        load_user_factory(f"{path}:Absent")
 
 
 # ------------------------------------------------------------------ submitting an entry

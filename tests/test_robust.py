@@ -449,20 +449,6 @@ def test_repeated_flags_accumulate(tmp_path):
     assert _seeds(args) == [0, 4, 5]
 
 
-def test_a_failing_scenario_is_named(monkeypatch):
-    from cable_env.bench import cli
-    from cable_env.scenarios import get_scenario
-
-    def exploding(policy, specs, seeds, **kwargs):
-        raise ValueError("metric rmse_m is not finite")
-
-    monkeypatch.setattr(cli, "evaluate", exploding)
-    with pytest.raises(ValueError, match=r"^scenario 'eog' \(msmc\): metric rmse_m is not finite$"):
-        cli._evaluate_policy(
-            "msmc", [get_scenario("eog")], [0], lambda *a, **k: object(), None, "tuned"
-        )
-
-
 @pytest.mark.slow
 def test_outputs_through_symlink_with_the_usual_mode_and_both_files_scored(tmp_path):
     import json
@@ -751,10 +737,10 @@ def test_resume_falls_back_past_a_truncated_newest_checkpoint(tmp_path, capsys):
 
 
 def test_a_merged_builtin_policy_is_privileged_as_the_registry_says():
-    from agents.registry import make_any_policy
     from cable_env.bench.board import _builtin_privileged
+    from cable_env.bench.policies import make_policy
 
-    assert _builtin_privileged(make_any_policy, "oracle") is True
-    assert _builtin_privileged(make_any_policy, "mpc-oracle") is True
-    assert _builtin_privileged(make_any_policy, "pid") is False
-    assert _builtin_privileged(make_any_policy, "residual") is False  # needs a model
+    assert _builtin_privileged(make_policy, "oracle") is True
+    assert _builtin_privileged(make_policy, "mpc-oracle") is True
+    assert _builtin_privileged(make_policy, "pid") is False
+    assert _builtin_privileged(make_policy, "residual") is False  # needs a model

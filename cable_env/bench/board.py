@@ -3,7 +3,8 @@ the scenarios (serially or as a Ray grid), and ``--merge`` of one scored policy 
 leaderboard already written.
 
 Like :mod:`cable_env.bench.cli`, this module needs neither the baselines nor the
-learned agents: the caller's policy factory builds every policy.
+learned agents: the caller's policy factory builds every policy (the registry's of
+:mod:`cable_env.bench.policies` from ``evaluate.py``).
 """
 
 from __future__ import annotations
@@ -13,8 +14,9 @@ import json
 import time
 from typing import Any
 
-from cable_env.bench import cli
+from cable_env.bench import running
 from cable_env.bench.evaluation import evaluate, scenario_hash
+from cable_env.bench.policies import is_user_policy, learned_names
 from cable_env.bench.reporting import leaderboard_doc, run_meta, write_leaderboard
 from cable_env.bench.scoring import BASELINE, REFERENCE, TRACKS
 
@@ -44,9 +46,10 @@ def _ray_grid(address, entries, scenarios, seeds, make_policy, args, audits, bar
         ray.init(address=None if address == "local" else address, include_dashboard=False)
     try:
         task = ray.remote(_ray_part)
+        learned = learned_names()
         cells = {}
         for name in entries:
-            model = args.model if name == "residual" else None
+            model = args.model if name in learned else None
             for spec in scenarios:
                 ref = task.remote(
                     make_policy, name, spec, seeds, model, args.preset, audits[spec.name],
@@ -106,21 +109,22 @@ def _print_ranking(doc: dict[str, Any]) -> None:
 
 def leaderboard(
     args: argparse.Namespace,
-    make_policy: cli.PolicyFactory,
+    make_policy: running.PolicyFactory,
     names: list[str],
     scenarios: list[Any],
     seeds: list[int],
 ) -> int:
     """``--leaderboard``: every chosen policy on ``scenarios`` × ``seeds``, files in --out."""
-    entries = [n for n in names if n != "residual" or args.model]
+    learned = learned_names()  # built from --model: on the leaderboard only when given one
+    entries = [n for n in names if n not in learned or args.model]
     if args.policies:
-        unknown = [n for n in args.policies if n not in names and not cli._is_user_policy(n)]
+        unknown = [n for n in args.policies if n not in names and not is_user_policy(n)]
         if unknown:
             raise ValueError(f"unknown policy {unknown[0]!r}; available: {', '.join(names)}")
         entries = list(dict.fromkeys(args.policies))
     for name in entries:
-        if cli._is_user_policy(name):
-            cli._probe_policy(make_policy, name, scenarios[0], seeds[0])
+        if is_user_policy(name):
+            running.probe_policy(make_policy, name, scenarios[0], seeds[0])
     # The aggregates are ratios to msmc and scores between smc and the best privileged
     # policy: a leaderboard of other policies still runs the two references.
     added = [n for n in (REFERENCE, BASELINE) if n not in entries and n in names]
@@ -128,17 +132,17 @@ def leaderboard(
     if added:
         print(f"added the reference policies {', '.join(added)} (the aggregates need them)")
     t0 = time.perf_counter()
-    audits = cli._audits(scenarios, seeds)
+    audits = running.audits(scenarios, seeds)
     results = {}
-    with cli._progress(len(entries) * len(scenarios), "leaderboard") as bar:
+    with running.progress(len(entries) * len(scenarios), "leaderboard") as bar:
         ray_parts = None
         if args.ray:
             ray_parts = _ray_grid(
                 args.ray, entries, scenarios, seeds, make_policy, args, audits, bar
             )
         for name in entries:
-            model = args.model if name == "residual" else None
-            results[name] = cli._evaluate_policy(
+            model = args.model if name in learned else None
+            results[name] = running.evaluate_policy(
                 name, scenarios, seeds, make_policy, model, args.preset,
                 None if args.ray else bar, audits, None if ray_parts is None else ray_parts[name],
             )  # fmt: skip
@@ -198,7 +202,7 @@ def _merge_mismatch(board: dict[str, Any], entry: dict[str, Any]) -> str | None:
     return None
 
 
-def _builtin_privileged(make_policy: cli.PolicyFactory, name: str) -> bool:
+def _builtin_privileged(make_policy: running.PolicyFactory, name: str) -> bool:
     """Whether the registered policy ``name`` is privileged, from the registry itself.
 
     A policy that cannot be built without a trained model (``residual``) is a learned
@@ -214,7 +218,7 @@ def _builtin_privileged(make_policy: cli.PolicyFactory, name: str) -> bool:
     return bool(getattr(policy, "privileged", False))
 
 
-def merge(args: argparse.Namespace, make_policy: cli.PolicyFactory, names: list[str]) -> int:
+def merge(args: argparse.Namespace, make_policy: running.PolicyFactory, names: list[str]) -> int:
     """``--leaderboard --merge RESULTS``: add one scored policy, recompute the aggregates.
 
     The entry is scored with the leaderboard's preset (``meta.preset``; a results file of

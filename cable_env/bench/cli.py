@@ -2,10 +2,10 @@
 flags, their checks and the dispatch, and the run of one policy (table, JSON, figures).
 
 The leaderboard, ``--merge`` and ``--ray`` are in :mod:`cable_env.bench.board`, the
-audit command in :mod:`cable_env.bench.audit_command`. Kept apart from the policies: the
-caller passes a factory ``make_policy(name, params, dt, model, preset)`` and the list of
-registered names, so this module needs neither the baselines nor the learned agents.
-The scenarios and seeds are parsed once per command and handed down.
+audit command in :mod:`cable_env.bench.audit_command`, the run of one policy on every
+scenario in :mod:`cable_env.bench.running`. Policies are built by the registry of
+:mod:`cable_env.bench.policies` (a caller may hand in another factory and list of
+names). The scenarios and seeds are parsed once per command and handed down.
 """
 
 from __future__ import annotations
@@ -14,15 +14,16 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
+from cable_env.bench import policies
 from cable_env.bench.commandline import OneLineParser, error_message
-from cable_env.bench.evaluation import DEFAULT_SEEDS, evaluate, rollout, scenario_hash
+from cable_env.bench.evaluation import DEFAULT_SEEDS, rollout, scenario_hash
 from cable_env.bench.files import check_output_dir, check_output_file
 from cable_env.bench.memory import memory_available as _memory_available
-from cable_env.bench.metrics import aggregate
 from cable_env.bench.reporting import format_table, plot_scenario, run_meta, write_atomic
+from cable_env.bench.running import PolicyFactory, audits, evaluate_policy, probe_policy, progress
 from cable_env.scenarios import (
     DEFAULT_SCENARIO,
     load_scenario,
@@ -32,7 +33,6 @@ from cable_env.scenarios import (
 
 __all__ = ["build_parser", "run_evaluate"]
 
-PolicyFactory = Callable[..., Any]
 FIGURE_POLICIES = ("smc", "msmc")  # the paper's comparison, drawn beside the evaluated policy
 
 
@@ -157,15 +157,6 @@ def _seeds(args: argparse.Namespace) -> list[int]:
     return seeds
 
 
-def _paper_gain_policies() -> set[str] | None:
-    """Policies with printed gains for ``--preset paper`` (None: the baselines are absent)."""
-    try:
-        from baselines.registry import PAPER_GAINS
-    except ImportError:
-        return None
-    return set(PAPER_GAINS)
-
-
 def _check_flags(args: argparse.Namespace) -> None:
     """Refuse flags that do not go together, so none is ignored silently."""
     if args.merge is not None:
@@ -202,21 +193,21 @@ def _check_flags(args: argparse.Namespace) -> None:
                 "--out goes with --leaderboard; for one policy use --json PATH or --plot DIR"
             )
     if args.preset == "paper":
-        with_gains = _paper_gain_policies()
+        with_gains = policies.preset_names("paper")
         if args.leaderboard:
             chosen = list(args.policies or [])
             if not chosen:
                 raise ValueError(
                     "--leaderboard --preset paper needs --policies: the paper prints gains "
-                    f"only for {', '.join(sorted(with_gains or []))}"
+                    f"only for {', '.join(sorted(with_gains))}"
                 )
         else:
             chosen = [args.policy or DEFAULT_POLICY]
-        lacking = [n for n in chosen if with_gains is not None and n not in with_gains]
+        lacking = [n for n in chosen if n not in with_gains]
         if lacking:
             raise ValueError(
                 f"--preset paper: the paper prints no gains for {', '.join(lacking)}; "
-                f"it has gains for {', '.join(sorted(with_gains or []))}"
+                f"it has gains for {', '.join(sorted(with_gains))}"
             )
 
 
@@ -246,108 +237,14 @@ def _check_memory(scenarios: Sequence[Any], seeds: Sequence[int], figures: bool)
             )
 
 
-def _is_user_policy(name: str) -> bool:
-    """A user's controller, ``package.module:attribute`` (loaded by the policy factory)."""
-    return ":" in name
-
-
-def _probe_policy(make_policy: PolicyFactory, name: str, spec: Any, seed: int) -> None:
-    """Build a user policy and run it on one observation, so a broken one fails up front."""
-    import numpy as np
-    from gymnasium.vector import AutoresetMode
-
-    from cable_env.vector_env import CableRobotVectorEnv
-
-    policy = make_policy(name, spec.nominal, spec.plant.dt, true_params=spec.plant)
-    envs = CableRobotVectorEnv(1, scenario=spec, autoreset_mode=AutoresetMode.DISABLED)
-    try:
-        obs, info = envs.reset(seed=[seed])
-        policy.reset(1)
-        action = np.asarray(
-            policy.predict(
-                obs,
-                deterministic=True,
-                episode_start=np.ones(1, bool),
-                info=info if getattr(policy, "privileged", False) else None,
-            )
-        )
-    finally:
-        envs.close()
-    if action.shape != (1, 4) or not np.isfinite(action).all():
-        raise ValueError(f"policy {name!r}: its first action is not 4 finite tensions")
-
-
-def _progress(total: int, label: str):
-    from tqdm import tqdm
-
-    # Only for runs of many episodes, and only on a terminal.
-    return tqdm(
-        total=total,
-        desc=label,
-        unit="scenario",
-        disable=None if total > 2 else True,
-        file=sys.stderr,
-        leave=False,
-    )
-
-
-def _audits(scenarios: Sequence[Any], seeds: Sequence[int]) -> dict[str, Any]:
-    """The audit of each scenario on the evaluation seeds: once, shared by every policy."""
-    from cable_env.bench.audit import audit_scenario
-
-    return {spec.name: audit_scenario(spec, seeds) for spec in scenarios}
-
-
-def _evaluate_policy(
-    name, scenarios, seeds, make_policy, model, preset, bar=None, audits=None, parts=None
-):
-    """One policy on every scenario, in the layout of :func:`evaluate` plus provenance.
-
-    ``parts`` maps scenario names to :func:`evaluate` results computed elsewhere (the
-    Ray workers of ``--ray``); they are combined exactly as the ones computed here.
-    """
-    result: dict[str, Any] = {
-        "policy": name,
-        "scenarios": {},
-        "per_scenario": {},
-        "per_seed": {},
-        "overall": {},
-    }
-    every: list[dict] = []
-    labels: list[str] = []
-    for spec in scenarios:
-        policy = make_policy(
-            name, spec.nominal, spec.plant.dt, model=model, preset=preset, true_params=spec.plant
-        )
-        result["privileged"] = bool(getattr(policy, "privileged", False))
-        if hasattr(policy, "provenance"):  # a user's controller: where its code came from
-            result["provenance"] = policy.provenance
-        try:
-            if parts is not None:
-                part = parts[spec.name]
-            else:
-                part = evaluate(policy, [spec], seeds, audits=audits)
-        except (ValueError, FloatingPointError) as exc:
-            # Name the scenario and the policy (once: a metric's message names the first).
-            where, message = f"scenario {spec.name!r}", error_message(exc)
-            if message.startswith(where):
-                raise ValueError(message.replace(where, f"{where} ({name})", 1)) from exc
-            raise ValueError(f"{where} ({name}): {message}") from exc
-        for key in ("scenarios", "per_scenario", "per_seed"):
-            result[key].update(part[key])
-        every.extend(part["per_episode"])
-        labels.extend(f"scenario {spec.name!r} seed {s}" for s in seeds)
-        if bar is not None:
-            bar.update(1)
-    result["overall"] = aggregate(every, labels=labels)
-    result["episodes"] = len(every)
-    return result
-
-
 def run_evaluate(
-    args: argparse.Namespace, make_policy: PolicyFactory, policy_names: Sequence[str]
+    args: argparse.Namespace,
+    make_policy: PolicyFactory = policies.make_policy,
+    policy_names: Sequence[str] | None = None,
 ) -> int:
     """Evaluate one policy or the whole leaderboard; returns the process exit status.
+
+    ``policy_names`` defaults to the registered ones (read only when a command needs them).
 
     Everything that can be checked before the work starts is: flags that do not go
     together, seeds, scenarios (files read, names unique, sizes bounded), output paths
@@ -369,13 +266,13 @@ def run_evaluate(
             args.policy = DEFAULT_POLICY
         if args.merge is not None:  # the entry brings its scenarios, seeds and preset
             _check_outputs(args)
-            return _run(args, make_policy, list(policy_names), [], [])
+            return _run(args, make_policy, _names(policy_names), [], [])
         args.preset = DEFAULT_PRESET if args.preset is None else args.preset
         seeds = _seeds(args)
         _check_outputs(args)
         scenarios = _scenarios(args, default_split="test" if args.leaderboard else None)
         _check_memory(scenarios, seeds, figures=args.plot is not None)
-        return _run(args, make_policy, list(policy_names), scenarios, seeds)
+        return _run(args, make_policy, _names(policy_names), scenarios, seeds)
     except KeyboardInterrupt:
         print("interrupted: files written before stay as they were", file=sys.stderr)
         return 130
@@ -385,6 +282,10 @@ def run_evaluate(
     except (ValueError, OSError, json.JSONDecodeError) as exc:
         print(f"error: {error_message(exc)}", file=sys.stderr)
         return 2
+
+
+def _names(given: Sequence[str] | None) -> list[str]:
+    return policies.policy_names() if given is None else list(given)
 
 
 def _run(
@@ -401,15 +302,15 @@ def _run(
         return board.merge(args, make_policy, names)
     if args.leaderboard:
         return board.leaderboard(args, make_policy, names, scenarios, seeds)
-    if args.policy not in names and not _is_user_policy(args.policy):
+    if args.policy not in names and not policies.is_user_policy(args.policy):
         raise ValueError(f"unknown policy {args.policy!r}; available: {', '.join(names)}")
-    if _is_user_policy(args.policy):
-        _probe_policy(make_policy, args.policy, scenarios[0], seeds[0])
+    if policies.is_user_policy(args.policy):
+        probe_policy(make_policy, args.policy, scenarios[0], seeds[0])
     t0 = time.perf_counter()
-    audits = _audits(scenarios, seeds)
-    with _progress(len(scenarios), args.policy) as bar:
-        result = _evaluate_policy(
-            args.policy, scenarios, seeds, make_policy, args.model, args.preset, bar, audits
+    shared = audits(scenarios, seeds)
+    with progress(len(scenarios), args.policy) as bar:
+        result = evaluate_policy(
+            args.policy, scenarios, seeds, make_policy, args.model, args.preset, bar, shared
         )
     result["meta"] = run_meta(seeds, {s.name: scenario_hash(s) for s in scenarios})
     result["meta"]["preset"] = args.preset
@@ -426,7 +327,7 @@ def _run(
         for spec in scenarios:
             records = {}
             for name in dict.fromkeys([*FIGURE_POLICIES, args.policy]):
-                if name not in names and not _is_user_policy(name):
+                if name not in names and not policies.is_user_policy(name):
                     continue
                 model = args.model if name == args.policy else None
                 policy = make_policy(

@@ -1,0 +1,403 @@
+"""The policy registry and the loaders of users' controllers (``DESIGN.md`` §10, §12).
+
+The evaluator knows a policy only through the policy protocol (as documented in
+:mod:`baselines.policy`):
+
+- a class or factory called as ``factory(params, dt)`` with the *nominal* plant
+  (:class:`cable_env.sim.params.PlantParams`, what the controller is told) and the
+  control step in s. A class or factory that declares ``privileged = True`` is a
+  privileged reference and is called as ``factory(params, dt, true_params=plant)`` with
+  the scenario's true plant as well;
+- the object it returns has ``reset(num_envs=None)`` and
+  ``predict(obs, deterministic=True, episode_start=None, info=None)`` mapping
+  observations (N, 22) or (22,) to tension actions (N, 4) or (4,) in [−1, 1];
+  optional ``name`` and ``privileged`` attributes.
+
+**Registered policies** come from the entry-point group ``cable_env.policies``. Each
+entry point names a function that takes no argument and returns a mapping from policy
+name to either
+
+- a :class:`PolicySpec` (how the built-ins register: their own builder, gain presets,
+  ``needs_model`` for a learned policy that loads ``--model``), or
+- a class or factory of the protocol above, wrapped as a user's controller is.
+
+The entry point's own name is a label for messages (the project uses ``baselines`` and
+``agents``). A package adds policies by declaring, in its ``pyproject.toml``::
+
+    [project.entry-points."cable_env.policies"]
+    mypkg = "mypkg.policies:registered_policies"
+
+with ``def registered_policies(): return {"my-controller": MyController}``. Policy names
+are unique across all entry points and never contain ``:``. The providers are loaded on
+the first question asked of the registry, not by ``import cable_env``.
+
+**A user's controller given on the command line** is ``package.module:attribute`` (or
+``path/to/file.py:attribute``), following the same protocol.
+
+Only a privileged policy is handed the env's ``info`` (true wind and state); every other
+user policy gets ``info=None``, as the built-in controllers read nothing from it.
+:class:`UserPolicy` enforces that and checks every action (shape, finiteness), so a
+broken controller ends the run with one error line naming it, not a traceback from deep
+inside the simulator.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import importlib
+import importlib.util
+import os
+import sys
+import traceback
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cable_env.bench.provenance import git_sha
+from cable_env.sim.params import PlantParams
+
+__all__ = [
+    "GROUP",
+    "PolicySpec",
+    "UserPolicy",
+    "is_user_policy",
+    "learned_names",
+    "load_user_factory",
+    "make_policy",
+    "policy_names",
+    "policy_provenance",
+    "preset_names",
+    "registered",
+]
+
+GROUP = "cable_env.policies"  # the entry-point group of the registry
+ACTION_SIZE = 4  # normalised tension commands, one per cable
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """A registered policy: how to build it and what the commands check before building.
+
+    Attributes:
+        build: called as ``build(params, dt, preset=..., true_params=..., model=...)``
+            (nominal plant, control step in s, gain preset, the scenario's true plant,
+            the ``--model`` path or None) and returns a policy of the protocol. A builder
+            uses the keywords it needs and ignores the others.
+        description: one line for listings.
+        needs_model: a learned policy: it is built only from a trained model (``--model``),
+            and no other policy takes one.
+        presets: the gain presets it can be built with (``--preset``).
+    """
+
+    build: Callable[..., Any]
+    description: str = ""
+    needs_model: bool = False
+    presets: tuple[str, ...] = ("tuned",)
+
+
+def is_user_policy(name: str) -> bool:
+    """Whether ``name`` names a user's controller (``module:attribute``)."""
+    return ":" in name
+
+
+@functools.cache  # the entry points are read once per process
+def registered() -> dict[str, PolicySpec]:
+    """Every registered policy by name, in the order the entry points list them.
+
+    Raises:
+        ValueError: no entry point is registered (the project is not installed), a
+            provider fails or returns something else than a mapping of policies, or two
+            providers register one name.
+    """
+    entries = list(metadata.entry_points(group=GROUP))
+    if not entries:
+        raise ValueError(
+            f"no policy is registered: the entry-point group {GROUP!r} is empty; install "
+            "the project (pip install -e .) so that its entry points are written"
+        )
+    specs: dict[str, PolicySpec] = {}
+    origin: dict[str, str] = {}
+    for entry in entries:
+        where = f"entry point {entry.name!r} ({entry.value}) of group {GROUP!r}"
+        try:
+            provided = entry.load()()
+        except Exception as exc:
+            raise ValueError(f"{where}: loading it raised {_describe(exc)}") from None
+        if not isinstance(provided, Mapping):
+            raise ValueError(
+                f"{where}: returned a {type(provided).__name__}, not a mapping of policy names"
+            )
+        for name, value in provided.items():
+            if not isinstance(name, str) or not name or is_user_policy(name):
+                raise ValueError(f"{where}: {name!r} is not a policy name (no ':' in it)")
+            if name in specs:
+                raise ValueError(f"{where}: policy {name!r} is registered by {origin[name]} too")
+            specs[name] = _as_spec(name, value, entry.value, where)
+            origin[name] = where
+    return specs
+
+
+def _as_spec(name: str, value: Any, entry_value: str, where: str) -> PolicySpec:
+    if isinstance(value, PolicySpec):
+        return value
+    if not callable(value):
+        raise ValueError(
+            f"{where}: policy {name!r} is a {type(value).__name__}, not a PolicySpec, "
+            "class or factory"
+        )
+    module = getattr(value, "__module__", None) or entry_value.partition(":")[0]
+    spec = f"{module}:{getattr(value, '__qualname__', name)}"
+
+    def build(params: PlantParams, dt: float, *, true_params=None, **_: Any) -> UserPolicy:
+        return _build_user_policy(value, spec, name, params, dt, true_params)
+
+    return PolicySpec(build=build, description=(value.__doc__ or "").strip().split("\n")[0])
+
+
+def policy_names() -> list[str]:
+    """The registered policy names (users' ``module:attribute`` ones are not listed)."""
+    return list(registered())
+
+
+def learned_names() -> list[str]:
+    """The registered policies built from a trained model (``--model``)."""
+    return [name for name, spec in registered().items() if spec.needs_model]
+
+
+def preset_names(preset: str) -> list[str]:
+    """The registered policies that can be built with gain preset ``preset``."""
+    return [name for name, spec in registered().items() if preset in spec.presets]
+
+
+def make_policy(
+    name: str,
+    params: PlantParams,
+    dt: float,
+    model: str | Path | None = None,
+    preset: str = "tuned",
+    true_params: PlantParams | None = None,
+) -> Any:
+    """Build policy ``name`` for a plant; learned policies load ``model``.
+
+    Args:
+        name: a registered name or a user's ``module:attribute``.
+        params: the nominal plant the controller is told about.
+        dt: control step, s.
+        model: trained model file of a learned policy.
+        preset: gain preset of the classical controllers.
+        true_params: the scenario's true plant; only privileged policies receive it.
+
+    Raises:
+        ValueError: an unknown name, a model missing or given to a policy that takes
+            none, or a user's controller that cannot be loaded or built.
+    """
+    if is_user_policy(name):
+        if model is not None:
+            raise ValueError(
+                f"--model is for learned policies ({', '.join(learned_names())}), not {name!r}"
+            )
+        factory = load_user_factory(name)
+        return _build_user_policy(factory, name, name, params, dt, true_params)
+    specs = registered()
+    if name not in specs:
+        raise ValueError(f"unknown policy {name!r}; available: {', '.join(specs)}")
+    spec = specs[name]
+    if spec.needs_model and model is None:
+        raise ValueError(f"policy {name!r} needs --model PATH (a trained model)")
+    if not spec.needs_model and model is not None:
+        raise ValueError(
+            f"--model is for learned policies ({', '.join(learned_names())}), not {name!r}"
+        )
+    return spec.build(params, dt, preset=preset, true_params=true_params, model=model)
+
+
+# ------------------------------------------------------------------ users' controllers
+def _split(spec: str) -> tuple[str, str]:
+    module, sep, attr = spec.rpartition(":")
+    if not sep or not module or not attr:
+        raise ValueError(f"user policy {spec!r}: expected 'package.module:attribute'")
+    return module, attr
+
+
+def _import(module: str) -> Any:
+    """Import a dotted module name, or a Python file given by its path."""
+    if module.endswith(".py") or os.sep in module or "/" in module:
+        path = Path(module).expanduser().resolve()
+        if not path.is_file():
+            raise ValueError(f"user policy: no such file {module}")
+        name = f"_user_policy_{hashlib.sha256(str(path).encode()).hexdigest()[:12]}"
+        if name in sys.modules:
+            return sys.modules[name]
+        loader_spec = importlib.util.spec_from_file_location(name, path)
+        if loader_spec is None or loader_spec.loader is None:
+            raise ValueError(f"user policy: cannot load {module} as a Python module")
+        mod = importlib.util.module_from_spec(loader_spec)
+        sys.modules[name] = mod
+        try:
+            loader_spec.loader.exec_module(mod)
+        except Exception as exc:
+            del sys.modules[name]
+            raise ValueError(f"user policy: importing {module} failed: {_describe(exc)}") from None
+        return mod
+    # As with ``python -m``, a package in the working directory is importable.
+    if os.getcwd() not in sys.path:
+        sys.path.append(os.getcwd())
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name and module.startswith(exc.name):
+            raise ValueError(f"user policy: no module named {exc.name!r}") from None
+        raise ValueError(f"user policy: importing {module} failed: {_describe(exc)}") from None
+    except Exception as exc:
+        raise ValueError(f"user policy: importing {module} failed: {_describe(exc)}") from None
+
+
+def _describe(exc: BaseException) -> str:
+    """``Type: message (file:line)`` of the innermost frame: where a user's code broke."""
+    frames = traceback.extract_tb(exc.__traceback__)
+    where = f" ({Path(frames[-1].filename).name}:{frames[-1].lineno})" if frames else ""
+    return f"{type(exc).__name__}: {exc}{where}"
+
+
+def load_user_factory(spec: str) -> Any:
+    """The class or factory named by ``spec`` (``module:attribute``), checked callable."""
+    module_name, attr = _split(spec)
+    module = _import(module_name)
+    obj = module
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise ValueError(f"user policy {spec!r}: module {module_name} has no {attr!r}")
+        obj = getattr(obj, part)
+    if not callable(obj):
+        raise ValueError(
+            f"user policy {spec!r}: {attr} is a {type(obj).__name__}, "
+            "not a class or factory called with (params, dt)"
+        )
+    return obj
+
+
+@functools.cache  # one git call per policy and run, not one per scenario
+def policy_provenance(spec: str) -> dict[str, Any]:
+    """Where a user policy came from: module, file, the file's SHA-256, its repository's SHA."""
+    module_name, attr = _split(spec)
+    load_user_factory(spec)
+    # The file of the module the name points into (what a reader of the entry opens).
+    source = getattr(_import(module_name), "__file__", None)
+    out: dict[str, Any] = {"spec": spec, "module": module_name, "attribute": attr}
+    if source is None:  # a namespace package or a built-in module: nothing to hash
+        return {**out, "file": None, "sha256": None, "git_sha": None}
+    path = Path(source).resolve()
+    return {
+        **out,
+        "file": str(path),
+        "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+        "git_sha": git_sha(path.parent),
+    }
+
+
+class UserPolicy:
+    """A user's controller behind the evaluator: info only if privileged, actions checked.
+
+    Args:
+        inner: the object the user's factory returned.
+        name: the policy's name in every result (its ``module:attribute``, or the name a
+            package registered it under).
+        privileged: declared privileged (by the factory or the object).
+        provenance: :func:`policy_provenance` of its ``module:attribute``.
+    """
+
+    def __init__(self, inner: Any, name: str, privileged: bool, provenance: dict[str, Any]) -> None:
+        for method in ("reset", "predict"):
+            if not callable(getattr(inner, method, None)):
+                raise ValueError(
+                    f"user policy {name!r}: the object it builds has no {method}() method "
+                    "(see the policy protocol in the README)"
+                )
+        self.inner = inner
+        self.name = name
+        self.privileged = privileged
+        self.provenance = {**provenance, "name": str(getattr(inner, "name", name))}
+
+    def __getattr__(self, attr: str) -> Any:
+        # Optional extras the evaluator reads when present (``last_feasible``, hooks).
+        if attr == "inner":
+            raise AttributeError(attr)
+        return getattr(self.inner, attr)
+
+    def reset(self, num_envs: int | None = None) -> None:
+        try:
+            self.inner.reset(num_envs)
+        except Exception as exc:
+            raise ValueError(
+                f"user policy {self.name!r}: reset() raised {_describe(exc)}"
+            ) from None
+
+    def predict(
+        self,
+        obs: np.ndarray,
+        deterministic: bool = True,
+        episode_start: np.ndarray | None = None,
+        info: dict[str, Any] | None = None,
+    ) -> np.ndarray:
+        obs = np.asarray(obs)
+        try:
+            action = self.inner.predict(
+                obs,
+                deterministic=deterministic,
+                episode_start=episode_start,
+                info=info if self.privileged else None,
+            )
+        except Exception as exc:
+            raise ValueError(
+                f"user policy {self.name!r}: predict() raised {_describe(exc)}"
+            ) from None
+        if isinstance(action, tuple) and len(action) == 2:  # SB3's (action, state)
+            action = action[0]
+        try:
+            action = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"user policy {self.name!r}: predict() returned {type(action).__name__}, "
+                "not an array of tension actions"
+            ) from None
+        expected = (*obs.shape[:-1], ACTION_SIZE)
+        if action.shape != expected:
+            raise ValueError(
+                f"user policy {self.name!r}: predict() returned actions of shape "
+                f"{action.shape} for observations {obs.shape}; expected {expected}"
+            )
+        if not np.isfinite(action).all():
+            raise ValueError(f"user policy {self.name!r}: predict() returned non-finite actions")
+        return action.astype(np.float32)
+
+
+def _build_user_policy(
+    factory: Any,
+    spec: str,
+    name: str,
+    params: PlantParams,
+    dt: float,
+    true_params: PlantParams | None,
+) -> UserPolicy:
+    """Call a user's ``factory`` (its ``module:attribute`` is ``spec``) as policy ``name``."""
+    declared = bool(getattr(factory, "privileged", False))
+    try:
+        if declared:
+            if true_params is None:
+                raise ValueError(f"user policy {name!r} is privileged: it needs the true plant")
+            inner = factory(params, dt, true_params=true_params)
+        else:
+            inner = factory(params, dt)
+    except ValueError as exc:
+        if str(exc).startswith("user policy"):
+            raise
+        raise ValueError(f"user policy {name!r}: building it raised {_describe(exc)}") from None
+    except Exception as exc:
+        raise ValueError(f"user policy {name!r}: building it raised {_describe(exc)}") from None
+    privileged = declared or bool(getattr(inner, "privileged", False))
+    return UserPolicy(inner, name, privileged, dict(policy_provenance(spec)))

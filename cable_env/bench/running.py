@@ -1,0 +1,115 @@
+"""Running policies on scenarios for the commands: what ``evaluate.py --policy`` and the
+leaderboard (:mod:`cable_env.bench.board`) share.
+
+A policy is built by a factory ``make_policy(name, params, dt, model=, preset=,
+true_params=)`` (:func:`cable_env.bench.policies.make_policy`, or a stand-in in tests);
+the audits of the scenarios are computed once and shared by every policy.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from cable_env.bench.commandline import error_message
+from cable_env.bench.evaluation import evaluate
+from cable_env.bench.metrics import aggregate
+
+__all__ = ["PolicyFactory", "audits", "evaluate_policy", "probe_policy", "progress"]
+
+PolicyFactory = Callable[..., Any]
+
+
+def probe_policy(make_policy: PolicyFactory, name: str, spec: Any, seed: int) -> None:
+    """Build a user policy and run it on one observation, so a broken one fails up front."""
+    import numpy as np
+    from gymnasium.vector import AutoresetMode
+
+    from cable_env.vector_env import CableRobotVectorEnv
+
+    policy = make_policy(name, spec.nominal, spec.plant.dt, true_params=spec.plant)
+    envs = CableRobotVectorEnv(1, scenario=spec, autoreset_mode=AutoresetMode.DISABLED)
+    try:
+        obs, info = envs.reset(seed=[seed])
+        policy.reset(1)
+        action = np.asarray(
+            policy.predict(
+                obs,
+                deterministic=True,
+                episode_start=np.ones(1, bool),
+                info=info if getattr(policy, "privileged", False) else None,
+            )
+        )
+    finally:
+        envs.close()
+    if action.shape != (1, 4) or not np.isfinite(action).all():
+        raise ValueError(f"policy {name!r}: its first action is not 4 finite tensions")
+
+
+def progress(total: int, label: str):
+    """A progress bar over ``total`` scenarios (a context manager with ``update(n)``)."""
+    from tqdm import tqdm
+
+    # Only for runs of many episodes, and only on a terminal.
+    return tqdm(
+        total=total,
+        desc=label,
+        unit="scenario",
+        disable=None if total > 2 else True,
+        file=sys.stderr,
+        leave=False,
+    )
+
+
+def audits(scenarios: Sequence[Any], seeds: Sequence[int]) -> dict[str, Any]:
+    """The audit of each scenario on the evaluation seeds: once, shared by every policy."""
+    from cable_env.bench.audit import audit_scenario
+
+    return {spec.name: audit_scenario(spec, seeds) for spec in scenarios}
+
+
+def evaluate_policy(
+    name, scenarios, seeds, make_policy, model, preset, bar=None, audits=None, parts=None
+):
+    """One policy on every scenario, in the layout of :func:`evaluate` plus provenance.
+
+    ``parts`` maps scenario names to :func:`evaluate` results computed elsewhere (the
+    Ray workers of ``--ray``); they are combined exactly as the ones computed here.
+    """
+    result: dict[str, Any] = {
+        "policy": name,
+        "scenarios": {},
+        "per_scenario": {},
+        "per_seed": {},
+        "overall": {},
+    }
+    every: list[dict] = []
+    labels: list[str] = []
+    for spec in scenarios:
+        policy = make_policy(
+            name, spec.nominal, spec.plant.dt, model=model, preset=preset, true_params=spec.plant
+        )
+        result["privileged"] = bool(getattr(policy, "privileged", False))
+        if hasattr(policy, "provenance"):  # a user's controller: where its code came from
+            result["provenance"] = policy.provenance
+        try:
+            if parts is not None:
+                part = parts[spec.name]
+            else:
+                part = evaluate(policy, [spec], seeds, audits=audits)
+        except (ValueError, FloatingPointError) as exc:
+            # Name the scenario and the policy (once: a metric's message names the first).
+            where, message = f"scenario {spec.name!r}", error_message(exc)
+            if message.startswith(where):
+                raise ValueError(message.replace(where, f"{where} ({name})", 1)) from exc
+            raise ValueError(f"{where} ({name}): {message}") from exc
+        for key in ("scenarios", "per_scenario", "per_seed"):
+            result[key].update(part[key])
+        every.extend(part["per_episode"])
+        labels.extend(f"scenario {spec.name!r} seed {s}" for s in seeds)
+        if bar is not None:
+            bar.update(1)
+    result["overall"] = aggregate(every, labels=labels)
+    result["episodes"] = len(every)
+    return result
