@@ -49,6 +49,7 @@ from agents.smoothness import CapsConfig, install_caps
 from cable_env.bench.evaluation import rollout
 from cable_env.bench.provenance import git_sha
 from cable_env.bench.reporting import write_atomic
+from cable_env.bench.running import FAILED_RMSE
 from cable_env.scenarios import scenario_names
 from cable_env.sim.params import PlantParams
 from cable_env.task.reward import TaskParams
@@ -157,9 +158,6 @@ def train_scenarios(cfg: dict[str, Any], where: str = "config") -> list[str]:
     if outside:
         raise ValueError(f"{where}: train_scenarios {outside} are not in the train split")
     return list(names)
-
-
-FAILED_RMSE = 2.0  # m: a failed validation episode counts as the failure bound
 
 
 def _episode_metrics(policy: Any, cfg: dict[str, Any]) -> np.ndarray:

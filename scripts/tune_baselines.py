@@ -51,13 +51,13 @@ from baselines import make_policy, policy_names
 from cable_env.bench.evaluation import rollout
 from cable_env.bench.files import write_atomic
 from cable_env.bench.provenance import git_sha
+from cable_env.bench.running import FAILED_RMSE
 from cable_env.scenarios import resolve_scenario, scenario_names
 from cable_env.sim.params import PlantParams
 
 OUT = Path(__file__).resolve().parent.parent / "baselines" / "tuned_gains.json"
 TUNING_SEEDS = (1000, 1001)  # disjoint from the evaluation seeds 0–4
 TV_WEIGHT = 1e-5  # m per N/s
-FAILED_RMSE = 2.0  # m
 EDGE_TOLERANCE = 0.02  # share of a range's width in log space
 
 _PD = {"kp": (20.0, 20000.0), "kd": (5.0, 5000.0)}

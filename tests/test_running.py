@@ -43,6 +43,14 @@ def test_parts_computed_elsewhere_combine_as_the_policy_s_own_run(monkeypatch):
     assert combined["episodes"] == 4 and combined["privileged"] is False
 
 
+def test_a_failed_episode_counts_as_the_failure_bound():
+    from cable_env.task.reward import TaskParams
+
+    # The objective of tuning and of training's validation charges a failure the error
+    # at which the env ends the episode: 2 m by default.
+    assert running.FAILED_RMSE == TaskParams().max_error == 2.0
+
+
 def test_a_broken_first_action_is_refused_before_the_run():
     import numpy as np
 

@@ -15,10 +15,15 @@ from typing import Any
 from cable_env.bench.commandline import error_message
 from cable_env.bench.evaluation import evaluate
 from cable_env.bench.metrics import aggregate
+from cable_env.task.reward import TaskParams
 
-__all__ = ["PolicyFactory", "audits", "evaluate_policy", "probe_policy", "progress"]
+__all__ = ["FAILED_RMSE", "PolicyFactory", "audits", "evaluate_policy", "probe_policy", "progress"]
 
 PolicyFactory = Callable[..., Any]
+
+# m: the RMSE a failed episode counts as in a tuning or validation objective, the
+# failure bound itself (an episode ends when its error exceeds it).
+FAILED_RMSE = TaskParams().max_error
 
 
 def probe_policy(make_policy: PolicyFactory, name: str, spec: Any, seed: int) -> None:
