@@ -11,6 +11,12 @@ Layers (each a module of one concept):
 - :mod:`~cable_env.bench.figures`: the paper-style figures, error against time, Pareto;
 - :mod:`~cable_env.bench.files`: atomic output files (through symlinks, devices in place,
   the usual mode, sets replaced together);
+- :mod:`~cable_env.bench.policies`: the policy registry (the ``cable_env.policies``
+  entry points) and the loader of users' ``module:attribute`` controllers;
+- :mod:`~cable_env.bench.running`: one policy on every scenario, for the commands;
+- :mod:`~cable_env.bench.board`: the leaderboard, ``--merge`` and ``--ray``;
+- :mod:`~cable_env.bench.provenance`: the git commit results record;
+- :mod:`~cable_env.bench.commandline`: the one-line errors every command line shares;
 - :mod:`~cable_env.bench.cli`: what ``evaluate.py`` does once its arguments are parsed.
 
 Nothing here is imported by ``import cable_env``; the physics and the environments do not
