@@ -340,7 +340,8 @@ def test_failed_and_blown_up_episodes_are_scored_on_the_board():
 def test_the_committed_leaderboard_was_scored_on_the_scenarios_as_they_are():
     """A scenario edited after the last regeneration changes its hash: regenerate."""
     import cable_env
-    from cable_env.bench.evaluation import DEFAULT_SEEDS, scenario_hash
+    from cable_env.bench.evaluation import DEFAULT_SEEDS
+    from cable_env.identity import scenario_hash
 
     doc = json.loads((ROOT / "leaderboard" / "leaderboard.json").read_text())
     hashes = doc["meta"]["scenario_hashes"]

@@ -8,7 +8,7 @@ import json
 import time
 from typing import Any
 
-from cable_env.bench.evaluation import scenario_hash
+from cable_env.identity import scenario_hash
 from cable_env.bench.reporting import run_meta, write_atomic
 
 __all__ = ["NOT_WITH_AUDIT", "check_audit_flags", "run_audit"]

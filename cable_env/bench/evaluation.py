@@ -20,7 +20,6 @@ the env alone. The audit runs once per scenario and is shared by every policy.
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -31,11 +30,12 @@ from gymnasium.vector import AutoresetMode
 
 from cable_env.bench.metrics import EpisodeTrace, check_finite, episode_metrics
 from cable_env.bench.records import PolicyResult, ScenarioResult
+from cable_env.identity import scenario_hash
 from cable_env.scenarios import ScenarioLike, resolve_scenario
 from cable_env.sim import geometry
 from cable_env.vector_env import CableRobotVectorEnv
 
-__all__ = ["DEFAULT_SEEDS", "Rollout", "evaluate", "rollout", "scenario_hash", "score_episodes"]
+__all__ = ["DEFAULT_SEEDS", "Rollout", "evaluate", "rollout", "score_episodes"]
 
 DEFAULT_SEEDS = (0, 1, 2, 3, 4)
 RECORDED = (
@@ -51,11 +51,6 @@ RECORDED = (
     "wind_speed",
     "error_m",
 )
-
-
-def scenario_hash(scenario: ScenarioLike) -> str:
-    """Short digest of everything that defines a scenario (its dataclass fields)."""
-    return hashlib.sha256(repr(scenario).encode()).hexdigest()[:16]
 
 
 @dataclass
@@ -209,7 +204,7 @@ def score_episodes(result: Rollout, audit: Any = None, digest: str | None = None
     """The :class:`~cable_env.bench.records.ScenarioResult` of a rollout.
 
     ``audit`` gives the scenario's track and audit entry (None without one), ``digest``
-    its :func:`scenario_hash`.
+    its :func:`~cable_env.identity.scenario_hash`.
     """
     return ScenarioResult.from_episodes(
         result.scenario, result.seeds, result.metrics, audit, digest
