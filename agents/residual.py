@@ -1,4 +1,4 @@
-"""Residual reinforcement learning on top of MSMC (``DESIGN.md`` §11).
+"""Residual reinforcement learning on top of MSMC (``docs/design.md`` §11).
 
 The task itself, u = u_MSMC + s r with r the agent's (optionally low-passed and
 rate-limited) action, its observation and reward, is :mod:`agents.residual_env`

@@ -1,4 +1,4 @@
-"""Training of residual agents with Stable-Baselines3 (``DESIGN.md`` §10–11).
+"""Training of residual agents with Stable-Baselines3 (``docs/design.md`` §10–11).
 
 A run folder holds everything needed to trust and repeat it::
 

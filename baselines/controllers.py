@@ -1,6 +1,6 @@
 """Classical control laws for the cable robot, each a desired cable force u (N).
 
-Notation (``DESIGN.md`` §6): e = q_d − q, ė = q̇_d − q̇ from the observation, m the
+Notation (``docs/design.md`` §6): e = q_d − q, ė = q̇_d − q̇ from the observation, m the
 nominal mass, G = m g e_z. The paper's plant terms ``c1 q̇ + k1 q`` become G here.
 Gains given as arrays of length N act per robot (used to tune many candidates at once).
 """

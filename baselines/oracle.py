@@ -1,6 +1,6 @@
 """The privileged ``oracle``: computed torque on the true plant with the true wind.
 
-It exists to be an upper bound, so every physical term of the plant (``DESIGN.md`` §1)
+It exists to be an upper bound, so every physical term of the plant (``docs/design.md`` §1)
 is taken from the truth and counted once:
 
     u = m (q̈_d + K_p e + K_d ė) + m g e_z + c_v q̇ − F_ext − F_w,

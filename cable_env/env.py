@@ -41,7 +41,7 @@ class CableRobotEnv(gym.Env):
     ramp + random, optionally Dryden or Kaimal turbulence and the IEC extreme operating
     gust) pushes it off. The plant is integrated with RK4 at 1 ms under a 10 ms control
     step; the winch tensions follow their command through a first-order lag
-    (τ_a = 0.05 s). Physics and parameters: ``DESIGN.md`` §1–3 and :mod:`cable_env.sim.params`.
+    (τ_a = 0.05 s). Physics and parameters: ``docs/design.md`` §1–3 and :mod:`cable_env.sim.params`.
 
     ## Action space
 

@@ -10,7 +10,7 @@ Prints, in one run (so the figures share the machine's state):
   native vector env at N = 4096, and that ratio;
 - MSMC + env, batched, steps/s at N = 4096 (when the baselines are installed);
 - MPC cost: milliseconds of ``predict`` per control step and robot for ``mpc`` and
-  ``mpc-oracle`` on ``paper`` (budget 2 ms, ``DESIGN.md`` §6); ``--mpc-only`` runs
+  ``mpc-oracle`` on ``paper`` (budget 2 ms, ``docs/design.md`` §6); ``--mpc-only`` runs
   just this section;
 - first-call latency (compilation, cold and cached) and memory per robot.
 

@@ -32,7 +32,7 @@ eps_out = 2 eps_in. Switching gains have a floor (SMC n ≥ 1 m/s², MSMC d1, d3
 classical sliding mode needs a switching term that dominates the uncertainty; below it
 the law is a linear one with a vestigial sign term (and those linear laws are
 benchmarked as ``pd``/``pd-dob``). The MPC horizon is capped by the 2 ms per step and
-robot budget of ``DESIGN.md`` §6.
+robot budget of ``docs/design.md`` §6.
 """
 
 from __future__ import annotations
@@ -103,7 +103,7 @@ MPC_GRID = {
     "rate_weight": (1e-3, 1e-2, 1e-1, 1.0),
 }
 MPC_START = {"horizon": 15, "velocity_weight": 1e4, "rate_weight": 1e-1}
-MPC_CEILINGS = {"horizon": "the 2 ms per control step and robot budget (DESIGN.md §6)"}
+MPC_CEILINGS = {"horizon": "the 2 ms per control step and robot budget (docs/design.md §6)"}
 MPC_POLICIES = ("mpc",)
 SHARED_WEIGHTS = {"mpc-oracle": "mpc"}  # policy -> the tuned policy whose gains it takes
 

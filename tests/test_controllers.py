@@ -2,7 +2,7 @@
 
 Each law of ``baselines/controllers.py`` is driven through ``ForceController.desired_force``
 with raw (N, 22) observations packed here from the table in ``cable_env/task/observation.py``,
-and its force is compared with the formula of ``DESIGN.md`` §6 (paper eqs. 13–18) written
+and its force is compared with the formula of ``docs/design.md`` §6 (paper eqs. 13–18) written
 out in the test: random batches of robots with one gain per robot, nonzero velocities for
 the drag term, and hand-made error sequences for the stateful laws (PID's clamped
 integrator, MSMC's modes). The plant is not the default one (mass, gravity, air density,
@@ -10,7 +10,7 @@ drag coefficient and area all differ), so a law that reads a constant instead of
 ``PlantParams`` fails.
 
 The constructor defaults of the gains (PD's kp = 200 and so on) are documented nowhere:
-``DESIGN.md`` §6 asks for the paper's preset and a tuned default, both of which live in
+``docs/design.md`` §6 asks for the paper's preset and a tuned default, both of which live in
 ``baselines/registry.py``, so the defaults are not pinned here.
 """
 
@@ -32,7 +32,7 @@ DT = 0.02  # s, control step
 N = 7  # robots per batch (not 3, so an (N,) array cannot broadcast against (N, 3) by accident)
 MASS = P.mass  # kg
 G_FORCE = np.array([0.0, 0.0, P.mass * P.gravity])  # N, G = m g e_z
-DRAG_GAIN = 0.5 * P.air_density * P.drag_coefficient * P.area  # kg/m, ½ ρ C_d A (DESIGN.md §1)
+DRAG_GAIN = 0.5 * P.air_density * P.drag_coefficient * P.area  # kg/m, ½ ρ C_d A (docs/design.md §1)
 
 
 # ------------------------------------------------------------------ observations
@@ -313,7 +313,7 @@ class TestBaselinesSMC:
 
 # --------------------------------------------------------------------------- MSMC
 class ReferenceMSMC:
-    """MSMC of DESIGN.md §6 written robot by robot, axis by axis (paper eqs. 13–17).
+    """MSMC of docs/design.md §6 written robot by robot, axis by axis (paper eqs. 13–17).
 
     Far: s1 = ė + μ e, u1 = m (q̈_d + μ ė) + G + d1 sign(s1) + d2 s1.
     Near: s2 = ė + μ1 e + μ2 ∫e, u2 = m (q̈_d + μ1 ė + μ2 e) + G + d3 s2/(|s2| + δ) + d4 s2.

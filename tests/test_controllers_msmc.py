@@ -9,7 +9,6 @@ from baselines.controllers import MSMC
 from cable_env.sim.params import PlantParams
 
 P = PlantParams()
-# The pulleys as DESIGN.md §1 / paper Fig. 2 number them, written out independently.
 
 
 # ------------------------------------------------------------------------ MSMC's modes

@@ -30,7 +30,7 @@ OFF_CENTRE = [
 
 # ------------------------------------------------------ physics through a gust and ramp
 def reference_rhs(cmd: np.ndarray, wind_fn, params: PlantParams = P):
-    """DESIGN.md §1 written out: state (q, q̇, T), drag on airspeed, first-order winches."""
+    """docs/design.md §1 written out: state (q, q̇, T), drag on airspeed, first-order winches."""
     drag = 0.5 * params.air_density * params.drag_coefficient * params.area
 
     def rhs(t, y):

@@ -302,7 +302,7 @@ def test_per_axis_rmse_of_a_vertical_error():
 
 
 def test_chattering_counts_power_above_5_hz_only():
-    # DESIGN §9: the fraction of tension-signal power above 5 Hz; a 4.5 Hz tone is below
+    # docs/design.md §9: the fraction of tension-signal power above 5 Hz; a 4.5 Hz tone is below
     t = DT * np.arange(1, K + 1)
     signal = 30 + np.sin(2 * np.pi * 4.5 * t) + 0.5 * np.sin(2 * np.pi * 6.0 * t)
     cmd = np.repeat(signal[:, None], 4, axis=1)

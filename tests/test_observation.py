@@ -14,8 +14,6 @@ from scipy import stats
 import cable_env  # noqa: F401  (registers CableRobot-v0)
 from baselines import make_policy
 
-# The pulleys as DESIGN.md §1 / paper Fig. 2 number them, written out independently.
-
 
 # ------------------------------------------------------------------------ sensor noise
 def chi2_ok(samples: np.ndarray, sigma: float, alpha: float = 1e-4) -> bool:

@@ -25,7 +25,7 @@ OFF_CENTRE = [
 
 # ----------------------------------------------------------- the observer's start
 def test_observer_initial_estimate_is_the_model_residual_at_the_start():
-    """d̂₀ = m q̈_d(0) + m g e_z − W(q₀) T₀ (DESIGN.md §6), at off-centre poses."""
+    """d̂₀ = m q̈_d(0) + m g e_z − W(q₀) T₀ (docs/design.md §6), at off-centre poses."""
     obs = DisturbanceObserver(P, 0.01)
     q = np.array(OFF_CENTRE)
     rng = np.random.default_rng(3)
@@ -104,4 +104,4 @@ def test_observer_is_unbiased_on_an_accelerating_payload_at_any_bandwidth(bandwi
 
 
 def test_observer_default_bandwidth_is_the_designs():
-    assert DisturbanceObserver(P, 0.01).bandwidth == 15.0  # c, rad/s (DESIGN.md §5)
+    assert DisturbanceObserver(P, 0.01).bandwidth == 15.0  # c, rad/s (docs/design.md §5)

@@ -1,4 +1,4 @@
-"""Edges of the command line and the output files (``DESIGN.md`` §10).
+"""Edges of the command line and the output files (``docs/design.md`` §10).
 
 Every refused input here gets one ``error: ...`` line and exit status 2, before any work
 starts; every output goes through :mod:`cable_env.bench.files`.

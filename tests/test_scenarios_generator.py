@@ -15,7 +15,6 @@ from cable_env.scenarios import RandomGustScenarios
 from cable_env.sim.params import PlantParams
 
 P = PlantParams()
-# The pulleys as DESIGN.md §1 / paper Fig. 2 number them, written out independently.
 
 
 # --------------------------------------------------------------- the train generator

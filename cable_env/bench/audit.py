@@ -1,4 +1,4 @@
-"""The audit of a scenario (``DESIGN.md`` §9): what a perfect controller could achieve.
+"""The audit of a scenario (``docs/design.md`` §9): what a perfect controller could achieve.
 
 No controller is involved. For each evaluation seed the scenario's true wind
 (:func:`cable_env.preview.wind_series`, the very wind the environment blows with that
@@ -66,7 +66,7 @@ class ScenarioAudit:
     initial_offset_m: float  # ‖start − q_d(0)‖ (max over seeds for generators), m
 
     def to_json(self) -> dict:
-        """The ``audit`` entry of a scenario in the result files (``DESIGN.md`` §9)."""
+        """The ``audit`` entry of a scenario in the result files (``docs/design.md`` §9)."""
         return {
             "min_margin_n": self.min_margin_n,
             "infeasible_fraction": self.infeasible_fraction,

@@ -8,8 +8,8 @@ import json
 import time
 from typing import Any
 
-from cable_env.identity import scenario_hash
 from cable_env.bench.reporting import run_meta, write_atomic
+from cable_env.identity import scenario_hash
 
 __all__ = ["NOT_WITH_AUDIT", "check_audit_flags", "run_audit"]
 

@@ -1,4 +1,4 @@
-"""The leaderboard commands of ``evaluate.py`` (``DESIGN.md`` §9, §10): every policy on
+"""The leaderboard commands of ``evaluate.py`` (``docs/design.md`` §9, §10): every policy on
 the scenarios (serially or as a Ray grid), and ``--merge`` of one scored policy into a
 leaderboard already written.
 

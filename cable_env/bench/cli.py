@@ -1,4 +1,4 @@
-"""What ``evaluate.py`` does once its arguments are parsed (``DESIGN.md`` §10): the
+"""What ``evaluate.py`` does once its arguments are parsed (``docs/design.md`` §10): the
 flags, their checks and the dispatch, and the run of one policy (table, JSON, figures).
 
 The leaderboard, ``--merge`` and ``--ray`` are in :mod:`cable_env.bench.board`, the

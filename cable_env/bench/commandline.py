@@ -1,4 +1,4 @@
-"""What every command line of the project shares (``DESIGN.md`` §10): bad input is one
+"""What every command line of the project shares (``docs/design.md`` §10): bad input is one
 ``error: ...`` line and a non-zero exit, never a traceback.
 
 Light on purpose (argparse only), so ``train.py`` and ``sweep.py`` parse their flags and

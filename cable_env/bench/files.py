@@ -2,7 +2,7 @@
 
 Every file the benchmark writes (results JSON, the leaderboard, figures, a run folder's
 ``config.yaml``/``args.json``/``best.json``/``command.txt``/``profile.json``, models and
-checkpoints) goes through this module (``DESIGN.md`` §10, ``STYLE.md`` point 12):
+checkpoints) goes through this module (``docs/design.md`` §10):
 
 - **Through the target.** A symlink is followed and its target is replaced (atomically,
   at the target's own location); the link itself stays. A path that is not a regular

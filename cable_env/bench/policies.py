@@ -1,4 +1,4 @@
-"""The policy registry and the loaders of users' controllers (``DESIGN.md`` §10, §12).
+"""The policy registry and the loaders of users' controllers (``docs/design.md`` §10, §12).
 
 The evaluator knows a policy only through the policy protocol (as documented in
 :mod:`baselines.policy`):

@@ -5,7 +5,7 @@
 - :class:`PolicyResult`: one policy on every scenario, with the ``overall`` summary
   pooled over every episode; :meth:`PolicyResult.combine` is the one place that pools.
 
-Their JSON is the layout of ``evaluate.py --json`` (``DESIGN.md`` §9)::
+Their JSON is the layout of ``evaluate.py --json`` (``docs/design.md`` §9)::
 
     {"policy", "scenarios": {name: {track, audit, episodes, seeds, scenario_hash}},
      "per_scenario": {name: {metric: {mean, std, ci95}}},

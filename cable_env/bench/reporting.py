@@ -1,7 +1,7 @@
 """Tables, result files and the leaderboard of the evaluator (figures: :mod:`.figures`).
 
 The leaderboard is one document (:func:`leaderboard_doc`, the ``leaderboard.json``
-layout of ``DESIGN.md`` §9) and its Markdown and CSV views are rendered from it alone,
+layout of ``docs/design.md`` §9) and its Markdown and CSV views are rendered from it alone,
 so the three files cannot disagree.
 
 Files are written through :mod:`cable_env.bench.files` (a temporary file in the target's
@@ -102,7 +102,7 @@ def format_table(result: PolicyResult) -> str:
 def leaderboard_doc(
     results: Mapping[str, PolicyResult], meta: Mapping[str, Any], seed: int = 0
 ) -> dict[str, Any]:
-    """The leaderboard's data (the ``leaderboard.json`` layout of ``DESIGN.md`` §9).
+    """The leaderboard's data (the ``leaderboard.json`` layout of ``docs/design.md`` §9).
 
     Args:
         results: ``{policy: result}``, all on the same scenarios and seeds.

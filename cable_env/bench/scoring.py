@@ -130,7 +130,7 @@ class Headline:
 
 @dataclass(frozen=True)
 class Track:
-    """A track of ``DESIGN.md`` §9: its headlines, the first ``rank_by`` of which rank it."""
+    """A track of ``docs/design.md`` §9: its headlines, the first ``rank_by`` of which rank it."""
 
     name: str
     title: str  # the Markdown section heading

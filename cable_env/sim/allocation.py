@@ -1,4 +1,4 @@
-"""Tension distribution for four cables and three translational DOF (``DESIGN.md`` §4).
+"""Tension distribution for four cables and three translational DOF (``docs/design.md`` §4).
 
 Given a desired force f at position q, find T with W T = f and T_min ≤ T ≤ T_max.
 Every solution is T = T_p + λ h with T_p = W⁺ f and h the unit null vector of W. Each

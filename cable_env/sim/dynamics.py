@@ -1,4 +1,4 @@
-"""Equation of motion and fixed-step integration of the payload (``DESIGN.md`` §1).
+"""Equation of motion and fixed-step integration of the payload (``docs/design.md`` §1).
 
     m q̈ = W(q) T + F_w − m g e_z + F_ext − c q̇,   F_w = ½ ρ C_d A ‖v_rel‖ v_rel,
     v_rel = V_w − q̇,

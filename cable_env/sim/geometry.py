@@ -1,6 +1,6 @@
 """Cable geometry of the four-cable point-mass robot, batched over robots.
 
-Conventions (``DESIGN.md`` §1, paper eq. 5): ``q`` is the payload position, shape (N, 3);
+Conventions (``docs/design.md`` §1, paper eq. 5): ``q`` is the payload position, shape (N, 3);
 ``pulleys`` are the cable exit points B_k, shape (4, 3). The unit vector of cable k points
 from the payload to its pulley, u_k = (B_k − q)/‖B_k − q‖, and L_k = ‖B_k − q‖.
 The structure matrix W = [u_1 u_2 u_3 u_4] (3 × 4) maps tensions to the cables' force on the

@@ -1,6 +1,6 @@
 """Parameters of the plant and the sensors, as frozen dataclasses in SI units.
 
-Every default is the value of ``DESIGN.md`` §1 and carries its source in the field comment.
+Every default is the value of ``docs/design.md`` §1 and carries its source in the field comment.
 The compiled kernels do not read these objects: :func:`plant_row` flattens a
 :class:`PlantParams` into the float row laid out in :mod:`cable_env.sim.layout`.
 """

@@ -1,4 +1,4 @@
-"""Reference trajectories with analytic velocity and acceleration (``DESIGN.md`` §3).
+"""Reference trajectories with analytic velocity and acceleration (``docs/design.md`` §3).
 
 Each trajectory is a frozen dataclass; ``traj(t)`` returns (q_d, q̇_d, q̈_d), each of shape
 (len(t), 3). The compiled :func:`reference_one` is the single implementation the

@@ -1,4 +1,4 @@
-"""Turbulence of the wind field (``DESIGN.md`` §2): the Dryden filters and the Kaimal
+"""Turbulence of the wind field (``docs/design.md`` §2): the Dryden filters and the Kaimal
 spectral synthesis, the :class:`Turbulence` component and its intensity classes.
 
 u, v, w are the along-wind, cross-wind and vertical turbulence, frozen eddies advected at

@@ -1,6 +1,6 @@
 """The wind field: the paper's four components plus turbulence and the IEC extreme gust.
 
-Wind velocity at time t (``DESIGN.md`` §2, paper eqs. 1–4):
+Wind velocity at time t (``docs/design.md`` §2, paper eqs. 1–4):
 
     V_w(t) = (V(t) + u(t)) d̂(t) + v(t) ĉ(t) + w(t) e_z,
     V(t)   = V_b + Σ V_g(t) + V_r(t) + V_n(t) + V_eog(t),
