@@ -133,11 +133,11 @@ TARGETS = {
         ),
     ),
     "metrics": Target(
-        "cable_env/bench/metrics.py", ("tests/test_metrics.py", "tests/test_evaluator_seams.py")
+        "cable_env/bench/metrics.py", ("tests/test_metrics.py", "tests/test_evaluation.py")
     ),
     "evaluation": Target(
         "cable_env/bench/evaluation.py",
-        ("tests/test_metrics.py", "tests/test_evaluator_seams.py", "tests/test_leaderboard.py"),
+        ("tests/test_metrics.py", "tests/test_evaluation.py", "tests/test_board.py"),
     ),
     "residual": Target(
         "agents/residual.py",
