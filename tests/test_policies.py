@@ -153,7 +153,8 @@ def test_an_installed_package_is_on_the_leaderboard_scored_like_msmc(tmp_path, d
     (site / "outside_ctl.py").write_text(EXTERNAL_MODULE, encoding="utf-8")
     dist_info(site, "outside-ctl", {GROUP: {"outside": "outside_ctl:registered_policies"}})
     (tmp_path / "short.toml").write_text(SHORT, encoding="utf-8")
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(site), os.environ["PYTHONPATH"]])}
+    path = [str(site), *filter(None, [os.environ.get("PYTHONPATH")])]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(path)}
     code = "from cable_env.bench import policies; print(policies.policy_names())"
     listed = subprocess.run(
         [sys.executable, "-c", code],

@@ -40,7 +40,7 @@ def test_parts_computed_elsewhere_combine_as_the_policy_s_own_run(monkeypatch):
         "pid", specs, [0, 1], make_policy, None, "tuned", parts=parts
     )
     assert combined == here
-    assert combined["episodes"] == 4 and combined["privileged"] is False
+    assert combined.episodes == 4 and combined.privileged is False
 
 
 def test_a_failed_episode_counts_as_the_failure_bound():

@@ -76,6 +76,7 @@ __all__ = [
 ]
 
 GROUP = "cable_env.policies"  # the entry-point group of the registry
+_OWN_PACKAGES = ("baselines.", "agents.")  # this project's providers, listed first
 ACTION_SIZE = 4  # normalised tension commands, one per cable
 
 
@@ -120,6 +121,9 @@ def registered() -> dict[str, PolicySpec]:
             f"no policy is registered: the entry-point group {GROUP!r} is empty; install "
             "the project (pip install -e .) so that its entry points are written"
         )
+    # A fixed order, whatever order the installer wrote the entry points in: this
+    # project's providers first, then other packages', each by entry name.
+    entries.sort(key=lambda e: (not e.value.startswith(_OWN_PACKAGES), e.name))
     specs: dict[str, PolicySpec] = {}
     origin: dict[str, str] = {}
     for entry in entries:
@@ -139,7 +143,8 @@ def registered() -> dict[str, PolicySpec]:
                 raise ValueError(f"{where}: policy {name!r} is registered by {origin[name]} too")
             specs[name] = _as_spec(name, value, entry.value, where)
             origin[name] = where
-    return specs
+    # Classical policies first, learned ones (built from a model) after them.
+    return dict(sorted(specs.items(), key=lambda item: item[1].needs_model))
 
 
 def _as_spec(name: str, value: Any, entry_value: str, where: str) -> PolicySpec:
