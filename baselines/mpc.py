@@ -69,8 +69,8 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
+from baselines.condensing import condense
 from baselines.observer import DisturbanceObserver
 from baselines.oracle import PlantArrays, non_cable_force, read_info
 from baselines.policy import decode_batch
@@ -101,108 +101,6 @@ def _gain(value: Any, n: int, name: str) -> np.ndarray:
     if not np.isfinite(arr).all() or (arr < 0).any():
         raise ValueError(f"MPC weight {name} must be finite and non-negative, got {value!r}")
     return arr
-
-
-class _Problem:
-    """The QP of one robot: built once, then only updated and solved."""
-
-    def __init__(self, horizon, weights, tension_bounds, settings) -> None:
-        import osqp  # heavy optional solver: imported by the policy that needs it
-
-        h = horizon
-        self.h = h
-        self.nx_all = NX * (h + 1)
-        self.nz = self.nx_all + NU * h
-        w_q, w_v, w_rate, w_ref = weights
-        self.w = weights
-        self.tmin, self.tmax = tension_bounds
-        # ---- cost ½ zᵀ P z + pᵀ z (P constant: only p changes)
-        diag = np.zeros(self.nz)
-        for k in range(1, h + 1):
-            diag[NX * k : NX * k + 3] = 2 * w_q / MM**2
-            diag[NX * k + 3 : NX * k + 6] = 2 * w_v / MM**2
-        ui = self.nx_all + np.arange(NU * h)
-        stage = np.repeat(np.arange(h), NU)
-        # rate: u_0 pays (u_0 − u_prev)², interior stages two differences, the last one.
-        diag[ui] = 2 * w_ref + 2 * w_rate * np.where(stage < h - 1, 2.0, 1.0)
-        rows, cols, vals = list(range(self.nz)), list(range(self.nz)), list(diag)
-        off = ui[: NU * (h - 1)]
-        rows += list(off)
-        cols += list(off + NU)
-        vals += [-2 * w_rate] * len(off)
-        self.P = sp.csc_matrix((vals, (rows, cols)), shape=(self.nz, self.nz))
-        # ---- constraints: x_0 = x̂; x_{k+1} − A_k x_k − B_k u_k = c_k; T_min ≤ u ≤ T_max
-        r, c = [], []
-        r += list(range(NX))
-        c += list(range(NX))
-        for k in range(h):
-            row0, xk, xk1, uk = NX * (k + 1), NX * k, NX * (k + 1), self.nx_all + NU * k
-            for i in range(NX):  # + x_{k+1}
-                r.append(row0 + i)
-                c.append(xk1 + i)
-            for i in range(3):  # q rows: q (I), q̇ (dense), T (dense), u (dense)
-                r += [row0 + i] * (1 + 3 + 4 + 4)
-                c += [xk + i, *range(xk + 3, xk + 6), *range(xk + 6, xk + 10)]
-                c += list(range(uk, uk + 4))
-            for i in range(3, 6):  # q̇ rows: q̇ (dense), T (dense), u (dense)
-                r += [row0 + i] * (3 + 4 + 4)
-                c += [*range(xk + 3, xk + 6), *range(xk + 6, xk + 10), *range(uk, uk + 4)]
-            for i in range(6, 10):  # T rows: T (diag), u (diag)
-                r += [row0 + i] * 2
-                c += [xk + i, uk + i - 6]
-        box0 = NX * (h + 1)
-        for j in range(NU * h):
-            r.append(box0 + j)
-            c.append(self.nx_all + j)
-        self.m = box0 + NU * h
-        coo_r, coo_c = np.array(r), np.array(c)
-        # Place COO entries in CSC order once; every update writes values in that order.
-        probe = sp.csc_matrix(
-            (np.arange(1, len(r) + 1, dtype=float), (coo_r, coo_c)), shape=(self.m, self.nz)
-        )
-        probe.sort_indices()
-        self.perm = probe.data.astype(np.int64) - 1
-        self.nnz = len(r)
-        self.l = np.zeros(self.m)
-        self.u = np.zeros(self.m)
-        self.l[box0:], self.u[box0:] = self.tmin, self.tmax
-        self.box0 = box0
-        self.solver = osqp.OSQP()
-        self._A_probe = probe
-        self._settings = settings
-        self._osqp_ready = False
-        self.last = None
-        self.solved = True  # the last solve reached OSQP_SOLVED
-
-    def setup(self, ax: np.ndarray, p: np.ndarray) -> None:
-        a = self._A_probe.copy()
-        a.data = ax[self.perm]
-        self.solver.setup(self.P, p, a, self.l, self.u, **self._settings)
-        self._osqp_ready = True
-
-    def solve(self, ax: np.ndarray, p: np.ndarray) -> np.ndarray:
-        if not self._osqp_ready:
-            self.setup(ax, p)
-        else:
-            self.solver.update(q=p, l=self.l, u=self.u, Ax=ax[self.perm])
-        if self.last is not None:
-            x = self.last
-            shifted = np.concatenate(
-                [x[NX : self.nx_all], x[self.nx_all - NX : self.nx_all],
-                 x[self.nx_all + NU :], x[-NU:]]
-            )  # fmt: skip
-            self.solver.warm_start(x=shifted)
-        res = self.solver.solve(raise_error=False)
-        self.status = res.info.status
-        # Anything but OSQP_SOLVED (1): the iteration cap, an inaccurate or infeasible
-        # answer. A finite iterate is still used (it is the best the step's budget gave).
-        self.solved = res.info.status_val == 1
-        z = res.x
-        if z is None or not np.isfinite(z).all():
-            self.last = None
-            return None
-        self.last = z
-        return z
 
 
 class MPC:
@@ -240,6 +138,7 @@ class MPC:
         true_params: PlantParams | None = None,
         eps: float = 1e-5,
         max_iter: int = 400,
+        solver: str = "daqp",
     ) -> None:
         if disturbance not in ("observer", "true"):
             raise ValueError(f"MPC disturbance must be 'observer' or 'true', got {disturbance!r}")
@@ -265,20 +164,21 @@ class MPC:
             if disturbance == "observer"
             else None
         )
-        self.settings = {
-            "eps_abs": eps,
-            "eps_rel": eps,
-            "max_iter": int(max_iter),
-            "polishing": False,
-            "verbose": False,
-            "warm_starting": True,
-        }
+        from baselines.box_qp import SOLVERS
+
+        if solver not in SOLVERS:
+            raise ValueError(f"MPC solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+        self.solver = solver
+        self.settings = {"eps": float(eps), "max_iter": int(max_iter)}
         self.num_envs = 0
         self.truth: PlantArrays | None = None
         self._nominal: PlantArrays | None = None
         self.trajectories: list[Any] | None = None
         self.winds: np.ndarray | None = None  # (N, K + 1, 3) wind preview, m/s
-        self.problems: list[_Problem] = []
+        self.qp = None  # the batched QP solver (baselines.box_qp), built per batch
+        self._built_for: PlantArrays | None = None
+        self.last_plan = np.zeros((0, 0, 4))
+        self.last_prediction = np.zeros((0, NX))
         self.step_count = np.zeros(0, dtype=np.int64)
         self.prev_cmd = np.zeros((0, 4))
         self.last_feasible = np.zeros(0, dtype=bool)
@@ -314,7 +214,7 @@ class MPC:
         self.last_feasible = np.ones(n, dtype=bool)
         self.prev_cmd = np.zeros((n, 4))
         self._fresh = np.ones(n, dtype=bool)
-        self.problems = []
+        self.qp, self._built_for = None, None
         # A preview belongs to the episodes it was prepared for (prepare follows reset).
         self.truth, self.trajectories, self.winds = None, None, None
 
@@ -328,21 +228,29 @@ class MPC:
         return self._nominal
 
     def _build(self, n: int, plant: PlantArrays) -> None:
+        """The parts of the QP that do not change within an episode: weights, R, solver."""
+        from baselines.box_qp import SOLVERS
+
+        h = self.horizon
         w = {k: _gain(v, n, k) for k, v in self.weights.items()}
-        self.problems = [
-            _Problem(
-                self.horizon,
-                (
-                    w["position_weight"][i],
-                    w["velocity_weight"][i],
-                    w["rate_weight"][i],
-                    w["tension_weight"][i],
-                ),
-                (plant.tension_min[i, 0], plant.tension_max[i, 0]),
-                self.settings,
-            )
-            for i in range(n)
-        ]
+        # state weight on x_1..x_H in the QP's units (mm, mm/s, N): ½ xᵀ Q x
+        self._q = np.zeros((n, NX))
+        self._q[:, 0:3] = 2 * w["position_weight"][:, None] / MM**2
+        self._q[:, 3:6] = 2 * w["velocity_weight"][:, None] / MM**2
+        # input weight: rate (u_0 − u_prev)², interior stages two differences, the last one;
+        # and the pull towards T_ref. ½ Uᵀ R U with R tridiagonal by stage.
+        stage = np.repeat(np.arange(h), NU)
+        twice = np.where(stage < h - 1, 2.0, 1.0)
+        eye = np.eye(NU * h)
+        off = np.eye(NU * h, k=NU) + np.eye(NU * h, k=-NU)
+        rate, ref = w["rate_weight"][:, None, None], w["tension_weight"][:, None, None]
+        self._r = 2 * ref * eye + 2 * rate * (twice * eye - off)
+        self._w_rate = w["rate_weight"][:, None, None]
+        lag = np.array([lag_coefficients(t, self.dt) for t in plant.tau[:, 0]])  # (N, 3)
+        self._lag = lag[:, 0, None, None], lag[:, 1, None, None, None], lag[:, 2, None, None, None]
+        eps, max_iter = self.settings["eps"], self.settings["max_iter"]
+        self.qp = SOLVERS[self.solver](n, NU * h, NU, eps, max_iter)
+        self._built_for = plant
 
     def predict(
         self,
@@ -359,7 +267,7 @@ class MPC:
         if episode_start is not None:
             start |= np.asarray(episode_start, dtype=bool).reshape(n)
         plant = self._plant(n)
-        if len(self.problems) != n:
+        if self.qp is None or self._built_for is not plant:
             self._build(n, plant)
         if self.privileged:
             x = read_info(self.name, info, n)
@@ -369,8 +277,7 @@ class MPC:
         if start.any():
             self.step_count[start] = 0
             self.prev_cmd[start] = tens[start]
-            for i in np.flatnonzero(start):
-                self.problems[i].last = None
+            self.qp.forget(start)
             if self.observer is not None:
                 d0 = self.observer.initial_estimate(
                     o["position"], o["tensions"], o["ref_acceleration"]
@@ -435,35 +342,17 @@ class MPC:
         lin_v = v_ref[:, :h].copy()
         lin_v[:, 0] = v
         if self.privileged:
-            wind = self._wind_preview(x, n)
-            rel = wind - lin_v
-            speed = np.linalg.norm(rel, axis=2, keepdims=True)
-            kd = plant.drag_gain[:, :, None]
-            # the true plant's force: drag on the relative airspeed, the extra force and
-            # the viscous damping −c·v (the same law as oracle's and the env's)
-            force = kd * speed * rel + plant.extra_force[:, None, :]
-            force = force - plant.damping[:, :, None] * lin_v
-            eye = np.eye(3)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                outer = np.where(
-                    speed[..., None] > 0,
-                    rel[..., :, None] * rel[..., None, :] / speed[..., None],
-                    0.0,
-                )
-            damp = -kd[..., None] * (speed[..., None] * eye + outer)
-            damp -= plant.damping[:, :, None, None] * eye
+            force, damp = self._wind_terms(x, n, lin_v, plant)
         else:
             force = np.broadcast_to(d_hat[:, None, :], (n, h, 3))
-            damp = np.zeros((n, h, 3, 3))
+            damp = None
+        dv = 0.0 if damp is None else np.einsum("nkij,nkj->nki", damp, lin_v)
         # affine part of the acceleration: (F_k − G − D_k v_k)/m
-        affine = (force - gravity - np.einsum("nkij,nkj->nki", damp, lin_v)) / m
+        affine = (force - gravity - dv) / m
         # reference tensions: allocation of the reference wrench m q̈_d + G − F
-        f_ref = (
-            m * a_ref[:, :h]
-            + gravity
-            - force
-            - np.einsum("nkij,nkj->nki", damp, v_ref[:, :h] - lin_v)
-        )
+        f_ref = m * a_ref[:, :h] + gravity - force
+        if damp is not None:
+            f_ref = f_ref - np.einsum("nkij,nkj->nki", damp, v_ref[:, :h] - lin_v)
         t_ref = np.empty((n, h, 4))
         feasible0 = np.ones(n, dtype=bool)
         for g in plant.groups:
@@ -472,84 +361,98 @@ class MPC:
             )
             t_ref[g] = alloc.tensions.reshape(len(g), h, 4)
             feasible0[g] = alloc.feasible.reshape(len(g), h)[:, 0]
-        cmd = np.empty((n, 4))
-        # last_feasible: MPC's own command needed no clipping beyond OSQP's tolerance on
-        # the box constraints (10 × eps_abs + eps_rel · T_max, N; an active bound is met
-        # to that tolerance, not clipped). The reference allocation's clipping is not the
-        # controller's: it only matters when the QP fails and T_ref,0 is sent instead.
-        eps = self.settings["eps_abs"], self.settings["eps_rel"]
-        feasible = np.ones(n, dtype=bool)
-        for i in range(n):
-            lo, hi = plant.tension_min[i, 0], plant.tension_max[i, 0]
-            z = self._solve_one(
-                i, q[i], v[i], tens[i], q_ref[i], v_ref[i], w_mat[i], damp[i], affine[i],
-                t_ref[i], plant.mass[i, 0], plant.tau[i, 0],
-            )  # fmt: skip
-            if z is None or not self.problems[i].solved:
-                self.solver_failures[i] += 1
-            if z is None:
-                z = t_ref[i, 0]
-                feasible[i] = feasible0[i]
-            else:
-                tol = 10.0 * (eps[0] + eps[1] * hi)
-                feasible[i] = bool(np.all(z >= lo - tol) and np.all(z <= hi + tol))
-            cmd[i] = np.clip(z, lo, hi)
+        a_mat, b_mat, c_vec, x0 = self._stages(
+            q, v, tens, q_ref, v_ref, w_mat, damp, affine, t_ref, plant.mass[:, 0]
+        )
+        hess, grad, free = condense(a_mat, b_mat, c_vec, x0, self._q)
+        hess += self._r
+        # linear cost of the inputs in deviations: only the command rate has one
+        w_rate = self._w_rate[:, :, 0]
+        lin = np.zeros((n, h, NU))
+        lin[:, 0] += 2 * w_rate * (t_ref[:, 0] - self.prev_cmd)
+        step = t_ref[:, 1:] - t_ref[:, :-1]
+        lin[:, 1:] += 2 * w_rate[:, None] * step
+        lin[:, :-1] -= 2 * w_rate[:, None] * step
+        grad += lin.reshape(n, -1)
+        lo, hi = plant.tension_min[:, :, None], plant.tension_max[:, :, None]
+        z, solved = self.qp.solve(
+            hess, grad, (lo - t_ref).reshape(n, -1), (hi - t_ref).reshape(n, -1)
+        )
+        self.last_plan = z.reshape(n, h, NU) + t_ref  # the planned commands, N
+        self.last_prediction = free[:, 1] + np.einsum("nij,nj->ni", b_mat[:, 0], z[:, :NU])
+        cmd = self.last_plan[:, 0]
+        self.solver_failures += ~solved | np.isnan(cmd[:, 0])
+        # last_feasible: MPC's own command needed no clipping beyond the solver's tolerance
+        # on the box constraints (an active bound is met to that tolerance, not clipped).
+        # The reference allocation's clipping is not the controller's: it only matters
+        # when the QP fails and T_ref,0 is sent instead.
+        tol = self.qp.bound_tol * np.maximum(1.0, hi[:, :, 0])
+        feasible = np.all((cmd >= lo[:, :, 0] - tol) & (cmd <= hi[:, :, 0] + tol), axis=1)
+        failed = np.isnan(cmd[:, 0])
+        cmd[failed] = t_ref[failed, 0]
+        feasible[failed] = feasible0[failed]
         self.last_feasible = feasible
-        return cmd
+        return np.clip(cmd, lo[:, :, 0], hi[:, :, 0])
 
-    def _solve_one(self, i, q, v, tens, q_ref, v_ref, w_mat, damp, affine, t_ref, m, tau):
-        """Solve robot i's QP in deviations from the reference; return u₀ (or None)."""
-        pb = self.problems[i]
-        h, dt = self.horizon, self.dt
-        a, beta, gamma = lag_coefficients(tau, dt)
-        w_rate = pb.w[2]
-        # dynamics values in the COO order of _Problem (per stage, rows q, q̇, T)
-        vals = np.empty((h, NX + 3 * 12 + 3 * 11 + 4 * 2))
-        half = 0.5 * dt * dt / m
-        mv = np.eye(3)[None] + dt * damp / m  # ∂q̇⁺/∂q̇
-        mq = dt * np.eye(3)[None] + half * damp  # ∂q⁺/∂q̇
+    def _wind_terms(self, x, n, lin_v, plant):
+        """The true non-cable force F_k on the linearisation velocity and its damping D_k."""
+        wind = self._wind_preview(x, n)
+        rel = wind - lin_v
+        speed = np.linalg.norm(rel, axis=2, keepdims=True)
+        kd = plant.drag_gain[:, :, None]
+        # the true plant's force: drag on the relative airspeed, the extra force and
+        # the viscous damping −c·v (the same law as oracle's and the env's)
+        force = kd * speed * rel + plant.extra_force[:, None, :]
+        force = force - plant.damping[:, :, None] * lin_v
+        eye = np.eye(3)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            outer = np.where(
+                speed[..., None] > 0,
+                rel[..., :, None] * rel[..., None, :] / speed[..., None],
+                0.0,
+            )
+        damp = -kd[..., None] * (speed[..., None] * eye + outer)
+        damp -= plant.damping[:, :, None, None] * eye
+        return force, damp
+
+    def _stages(self, q, v, tens, q_ref, v_ref, w_mat, damp, affine, t_ref, mass):
+        """A_k, B_k, c_k and x_0 of the prediction in deviations from the reference.
+
+        Deviations δx = x − (q_d, q̇_d, T_ref), δu = u − T_ref keep every variable small
+        (mm, mm/s, N). The affine term of stage k is the model's step from the reference
+        minus the next reference point (zero for a dynamically consistent reference).
+        """
+        n, h, dt = len(q), self.horizon, self.dt
+        a, beta, gamma = self._lag
+        m = mass[:, None, None]
+        half = (0.5 * dt * dt / m)[..., None]  # (N, 1, 1, 1)
+        a_mat = np.zeros((n, h, NX, NX))
+        b_mat = np.zeros((n, h, NX, NU))
+        eye3 = np.eye(3)
+        a_mat[:, :, 0:3, 0:3] = eye3
+        if damp is None:
+            a_mat[:, :, 0:3, 3:6] = dt * eye3
+            a_mat[:, :, 3:6, 3:6] = eye3
+        else:
+            a_mat[:, :, 0:3, 3:6] = dt * eye3 + half * damp  # ∂q⁺/∂q̇
+            a_mat[:, :, 3:6, 3:6] = eye3 + dt * damp / m[..., None]  # ∂q̇⁺/∂q̇
         # q and q̇ rows in mm and mm/s: the tension columns scale by MM
-        wq_t, wq_u = -MM * half * gamma * w_mat, -MM * half * (1 - gamma) * w_mat
-        wv_t, wv_u = -MM * (dt / m) * beta * w_mat, -MM * (dt / m) * (1 - beta) * w_mat
-        vals[:, :NX] = 1.0
-        col = NX
-        for r in range(3):
-            vals[:, col] = -1.0
-            vals[:, col + 1 : col + 4] = -mq[:, r]
-            vals[:, col + 4 : col + 8] = wq_t[:, r]
-            vals[:, col + 8 : col + 12] = wq_u[:, r]
-            col += 12
-        for r in range(3):
-            vals[:, col : col + 3] = -mv[:, r]
-            vals[:, col + 3 : col + 7] = wv_t[:, r]
-            vals[:, col + 7 : col + 11] = wv_u[:, r]
-            col += 11
-        for _ in range(4):
-            vals[:, col] = -a
-            vals[:, col + 1] = -(1 - a)
-            col += 2
-        ax = np.concatenate([np.ones(NX), vals.reshape(-1), np.ones(NU * h)])
-        # Deviations δx = x − (q_d, q̇_d, T_ref), δu = u − T_ref keep every variable small,
-        # so OSQP's relative tolerance bounds the model error in µm, not in mm. The
-        # affine term of stage k is the model's step from the reference minus the next
-        # reference point (zero for a dynamically consistent reference).
-        acc = np.einsum("kij,kj->ki", w_mat, t_ref) / m + affine
-        acc += np.einsum("kij,kj->ki", damp, v_ref[:h]) / m
-        c = np.zeros((h, NX))
-        c[:, 0:3] = MM * (q_ref[:h] + dt * v_ref[:h] + 0.5 * dt * dt * acc - q_ref[1:])
-        c[:, 3:6] = MM * (v_ref[:h] + dt * acc - v_ref[1:])
-        c[:-1, 6:10] = t_ref[:-1] - t_ref[1:]
-        x0 = np.concatenate([MM * (q - q_ref[0]), MM * (v - v_ref[0]), tens - t_ref[0]])
-        pb.l[:NX] = pb.u[:NX] = x0
-        pb.l[NX : pb.box0] = pb.u[NX : pb.box0] = c.reshape(-1)
-        pb.l[pb.box0 :] = (pb.tmin - t_ref).reshape(-1)
-        pb.u[pb.box0 :] = (pb.tmax - t_ref).reshape(-1)
-        # cost vector: only the command-rate term has a linear part in deviations
-        p = np.zeros(pb.nz)
-        us = p[pb.nx_all :].reshape(h, NU)
-        us[0] += 2 * w_rate * (t_ref[0] - self.prev_cmd[i])
-        step = t_ref[1:] - t_ref[:-1]
-        us[1:] += 2 * w_rate * step
-        us[:-1] -= 2 * w_rate * step
-        z = pb.solve(ax, p)
-        return None if z is None else t_ref[0] + z[pb.nx_all : pb.nx_all + NU]
+        kq, kv = MM * half * w_mat, MM * (dt / m[..., None]) * w_mat
+        a_mat[:, :, 0:3, 6:10] = gamma * kq
+        a_mat[:, :, 3:6, 6:10] = beta * kv
+        b_mat[:, :, 0:3] = (1 - gamma) * kq
+        b_mat[:, :, 3:6] = (1 - beta) * kv
+        idx = np.arange(6, 10)
+        a_mat[:, :, idx, idx] = a
+        b_mat[:, :, idx, idx - 6] = 1 - a
+        acc = np.einsum("nkij,nkj->nki", w_mat, t_ref) / m + affine
+        if damp is not None:
+            acc += np.einsum("nkij,nkj->nki", damp, v_ref[:, :h]) / m
+        c = np.zeros((n, h, NX))
+        c[:, :, 0:3] = MM * (q_ref[:, :h] + dt * v_ref[:, :h] + 0.5 * dt * dt * acc - q_ref[:, 1:])
+        c[:, :, 3:6] = MM * (v_ref[:, :h] + dt * acc - v_ref[:, 1:])
+        c[:, :-1, 6:10] = t_ref[:, :-1] - t_ref[:, 1:]
+        x0 = np.concatenate(
+            [MM * (q - q_ref[:, 0]), MM * (v - v_ref[:, 0]), tens - t_ref[:, 0]], axis=1
+        )
+        return a_mat, b_mat, c, x0
