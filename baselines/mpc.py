@@ -71,6 +71,7 @@ from typing import Any
 import numpy as np
 
 from baselines.condensing import condense
+from baselines.estimator import KalmanFilter
 from baselines.observer import DisturbanceObserver
 from baselines.oracle import PlantArrays, non_cable_force, read_info
 from baselines.policy import decode_batch
@@ -139,6 +140,8 @@ class MPC:
         eps: float = 1e-5,
         max_iter: int = 400,
         solver: str = "daqp",
+        estimator: str = "kalman",
+        accel_std: float = 1.0,
     ) -> None:
         if disturbance not in ("observer", "true"):
             raise ValueError(f"MPC disturbance must be 'observer' or 'true', got {disturbance!r}")
@@ -164,6 +167,15 @@ class MPC:
             if disturbance == "observer"
             else None
         )
+        if estimator not in ("kalman", "none"):
+            raise ValueError(f"MPC estimator must be 'kalman' or 'none', got {estimator!r}")
+        # The privileged reference reads the true state: there is nothing to estimate.
+        self.kalman = (
+            KalmanFilter(self.dt, accel_std)
+            if estimator == "kalman" and not self.privileged
+            else None
+        )
+        self.last_state = (np.zeros((0, 3)), np.zeros((0, 3)))
         from baselines.box_qp import SOLVERS
 
         if solver not in SOLVERS:
@@ -209,6 +221,8 @@ class MPC:
         n = self.num_envs
         if self.observer is not None:
             self.observer.reset(n)
+        if self.kalman is not None:
+            self.kalman.reset(n)
         self.step_count = np.zeros(n, dtype=np.int64)
         self.solver_failures = np.zeros(n, dtype=np.int64)
         self.last_feasible = np.ones(n, dtype=bool)
@@ -269,28 +283,36 @@ class MPC:
         plant = self._plant(n)
         if self.qp is None or self._built_for is not plant:
             self._build(n, plant)
+        if self.kalman is not None and start.any():
+            self.kalman.restart(start)
         if self.privileged:
             x = read_info(self.name, info, n)
             q, v, tens = x["q"], x["qd"], x["tensions"]
+        elif self.kalman is not None:
+            q, v = self.kalman.correct(o["position"], o["velocity"])
+            tens = o["tensions"]
         else:
             q, v, tens = o["position"], o["velocity"], o["tensions"]
+        self.last_state = q, v
         if start.any():
             self.step_count[start] = 0
             self.prev_cmd[start] = tens[start]
             self.qp.forget(start)
             if self.observer is not None:
-                d0 = self.observer.initial_estimate(
-                    o["position"], o["tensions"], o["ref_acceleration"]
-                )
-                self.observer.restart(start, o["velocity"], d0)
+                d0 = self.observer.initial_estimate(q, tens, o["ref_acceleration"])
+                self.observer.restart(start, v, d0)
             self._fresh[start] = False
         if self.observer is not None:
-            d_hat = self.observer.estimate(o["velocity"])
-            self.observer.update(o["position"], o["velocity"], o["tensions"])
+            d_hat = self.observer.estimate(v)
+            self.observer.update(q, v, tens)
         else:
             d_hat = non_cable_force(x["wind_force"], v, plant)
         self.last_estimate = d_hat
         cmd = self._solve(o, q, v, tens, d_hat, plant, x if self.privileged else None)
+        if self.kalman is not None:
+            # the tension model's acceleration over the coming step, the filter's input
+            cable = np.einsum("nij,nj->ni", self._w0, tens)
+            self.kalman.predict((cable + d_hat - plant.weight) / plant.mass)
         self.prev_cmd = cmd
         self.last_command = cmd
         self.step_count += 1
@@ -337,6 +359,7 @@ class MPC:
         if len(plant.groups) > 1:
             for i in range(n):
                 w_mat[i] = geometry.structure_matrix(pos[i], plant.plants[i])
+        self._w0 = w_mat[:, 0]
         m = plant.mass[:, :, None]  # (N, 1, 1)
         gravity = plant.weight[:, None, :]  # (N, 1, 3)
         lin_v = v_ref[:, :h].copy()

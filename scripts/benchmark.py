@@ -10,8 +10,9 @@ Prints, in one run (so the figures share the machine's state):
   native vector env at N = 4096, and that ratio;
 - MSMC + env, batched, steps/s at N = 4096 (when the baselines are installed);
 - MPC cost: milliseconds of ``predict`` per control step and robot for ``mpc`` and
-  ``mpc-oracle`` on ``paper`` (budget 2 ms, ``DESIGN.md`` §6); ``--mpc-only`` runs
-  just this section;
+  ``mpc-oracle`` on ``paper`` at N = 1, 8 and 80 (budget 0.2 ms, ``DESIGN.md`` §6);
+  ``--mpc-only`` runs just this section, ``--mpc-solvers daqp proxqp piqp osqp`` also
+  times each candidate QP solver of :mod:`baselines.box_qp` (``docs/mpc.md``);
 - first-call latency (compilation, cold and cached) and memory per robot.
 
 Steps/s of a vector env count robot-steps (N per call). Each figure is the best of
@@ -103,7 +104,7 @@ def msmc_rate(n: int, steps: int, repeats: int) -> float | None:
     return best_rate(run, repeats)
 
 
-def mpc_cost(name: str, n: int, steps: int, repeats: int) -> float | None:
+def mpc_cost(name: str, n: int, steps: int, repeats: int, **kwargs) -> float | None:
     """Milliseconds of ``predict`` per control step and robot (env time excluded)."""
     try:
         from baselines import make_policy
@@ -115,7 +116,9 @@ def mpc_cost(name: str, n: int, steps: int, repeats: int) -> float | None:
     envs = gym.make_vec(
         "CableRobot-v0", num_envs=n, vectorization_mode="vector_entry_point", scenario="paper"
     )
-    policy = make_policy(name, params=spec.nominal, dt=spec.plant.dt, true_params=spec.plant)
+    policy = make_policy(
+        name, params=spec.nominal, dt=spec.plant.dt, true_params=spec.plant, **kwargs
+    )
     seeds = list(range(n))
     best = np.inf
     for _ in range(repeats + 1):  # the first run warms up (OSQP setup, compilation)
@@ -133,15 +136,27 @@ def mpc_cost(name: str, n: int, steps: int, repeats: int) -> float | None:
     return best
 
 
-def print_mpc_costs(results: dict, scale: float, repeats: int) -> None:
-    print("MPC cost (ms of predict per control step and robot; budget 2 ms)")
+MPC_BATCHES = (1, 8, 80)
+
+
+def print_mpc_costs(
+    results: dict, scale: float, repeats: int, solvers: tuple[str, ...] = ()
+) -> None:
+    """The MPC rows' cost at each batch size; with ``solvers``, each candidate's too."""
+    print("MPC cost (ms of predict per control step and robot; budget 0.2 ms)")
     steps = max(20, int(300 * scale))
-    for name in ("mpc", "mpc-oracle"):
-        for n in (1, 8):
-            cost = mpc_cost(name, n, steps, repeats)
-            results[f"{name}_ms_per_step_robot_{n}"] = cost
-            if cost is not None:
-                print(f"  {name:<10s} N = {n:<2d} {cost:8.3f}")
+    for solver in (None, *solvers):
+        kwargs = {} if solver is None else {"solver": solver}
+        tag = "" if solver is None else f"_{solver}"
+        for name in ("mpc", "mpc-oracle"):
+            costs = [mpc_cost(name, n, steps, repeats, **kwargs) for n in MPC_BATCHES]
+            cells = []
+            for n, cost in zip(MPC_BATCHES, costs, strict=True):
+                results[f"{name}{tag}_ms_per_step_robot_{n}"] = cost
+                cells.append(f"N = {n:<2d} {cost:7.3f}" if cost is not None else "")
+            if costs[0] is not None:
+                label = name if solver is None else f"{name} [{solver}]"
+                print(f"  {label:<20s} {'  '.join(cells)}")
 
 
 FIRST_CALL = """
@@ -199,13 +214,20 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--json", help="also write the figures to this JSON file")
     parser.add_argument("--mpc-only", action="store_true", help="only the MPC cost section")
+    parser.add_argument(
+        "--mpc-solvers",
+        nargs="*",
+        default=(),
+        metavar="NAME",
+        help="also time the MPC with each of these QP solvers (daqp proxqp piqp osqp)",
+    )
     args = parser.parse_args()
     scale = 0.1 if args.quick else 1.0
     single_steps = int(20000 * scale)
     r = args.repeats
     results: dict[str, float | dict | None] = {}
     if args.mpc_only:
-        print_mpc_costs(results, scale, min(r, 3))
+        print_mpc_costs(results, scale, min(r, 3), tuple(args.mpc_solvers))
         if args.json:
             write_atomic(args.json, json.dumps(results, indent=2))
         return
@@ -235,7 +257,7 @@ def main() -> None:
     if msmc is not None:
         print(f"MSMC + env, N = 4096 (robot-steps/s) {msmc:12,.0f}")
 
-    print_mpc_costs(results, scale, min(r, 3))
+    print_mpc_costs(results, scale, min(r, 3), tuple(args.mpc_solvers))
 
     latency = first_call_latency()
     results["first_call_s"] = latency
