@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-import baselines.mpc as mpc_module
+import baselines.box_qp as box_qp
 import cable_env
 from baselines import make_policy
+from baselines.condensing import condense
 from baselines.mpc import MPC, NU, NX, lag_coefficients
 from cable_env.bench.evaluation import rollout
 from cable_env.scenarios import Scenario, get_scenario
@@ -82,8 +83,8 @@ def test_qp_predicts_the_first_step_of_the_plant(plant):
     policy.reset(1)
     for k in range(20):
         action = policy.predict(obs, episode_start=np.array([k == 0]), info=info)
-        pb = policy.problems[0]
-        x1 = pb.last[NX : 2 * NX]  # deviations in mm, mm/s, N
+        x1 = policy.last_prediction[0]  # deviations in mm, mm/s, N
+        assert x1.shape == (NX,)
         q_ref = cable_env.decode_observation(obs)
         q_pred = (q_ref["error"] + q_ref["position"])[0] + q_ref["ref_velocity"][0] * DT
         obs, _, _, _, info = envs.step(action)
@@ -91,24 +92,24 @@ def test_qp_predicts_the_first_step_of_the_plant(plant):
 
 
 def test_problem_is_built_once_and_only_updated(monkeypatch):
-    """One OSQP setup per robot per run; every later step only updates and solves."""
-    calls = {"setup": 0, "solve": 0}
-    setup, solve = mpc_module._Problem.setup, mpc_module._Problem.solve
+    """One solver per batch per run; every step is one batched solve of all robots."""
+    calls = {"build": 0, "solve": 0}
+    init, solve = box_qp.DaqpBatch.__init__, box_qp.DaqpBatch.solve
 
-    def counted_setup(self, *args):
-        calls["setup"] += 1
-        return setup(self, *args)
+    def counted_init(self, *args):
+        calls["build"] += 1
+        return init(self, *args)
 
     def counted_solve(self, *args):
         calls["solve"] += 1
         return solve(self, *args)
 
-    monkeypatch.setattr(mpc_module._Problem, "setup", counted_setup)
-    monkeypatch.setattr(mpc_module._Problem, "solve", counted_solve)
+    monkeypatch.setattr(box_qp.DaqpBatch, "__init__", counted_init)
+    monkeypatch.setattr(box_qp.DaqpBatch, "solve", counted_solve)
     spec = calm(duration=0.3)
     policy = make_policy("mpc", params=spec.nominal, dt=DT)
     rollout(policy, spec, [0, 1])
-    assert calls == {"setup": 2, "solve": 2 * spec.steps}
+    assert calls == {"build": 1, "solve": spec.steps}
     np.testing.assert_array_equal(policy.solver_failures, [0, 0])
 
 
@@ -172,6 +173,10 @@ def test_bad_mpc_settings_are_clear_errors():
         MPC(P, DT, rate_weight=-1.0)
     with pytest.raises(ValueError, match="disturbance"):
         MPC(P, DT, disturbance="none")
+    with pytest.raises(ValueError, match="solver"):
+        MPC(P, DT, solver="cvxopt")
+    with pytest.raises(ValueError, match="estimator"):
+        MPC(P, DT, estimator="ukf")
     with pytest.raises(ValueError, match="privileged"):
         make_policy("mpc-oracle", params=P, dt=DT).predict(np.zeros(22, dtype=np.float32))
     assert NU == 4
@@ -194,18 +199,96 @@ def test_an_infeasible_reference_is_not_the_mpcs_own_clipping():
 
 def test_unsolved_qps_are_counted_per_robot_and_clipping_is_reported(monkeypatch):
     spec = calm(Hover(), duration=0.1, offset=(0.2, 0.0, 0.0))
-    capped = make_policy("mpc", params=spec.nominal, dt=DT, max_iter=1)
-    rollout(capped, spec, [0, 1])
-    # one iteration never meets eps = 1e-5: every step of both robots is counted
-    np.testing.assert_array_equal(capped.solver_failures, [spec.steps, spec.steps])
-    # a first command 1 N above T_max is clipped: the controller's own clipping
+    envs = cable_env.vector_env.CableRobotVectorEnv(2, scenario=spec)
+    obs, _ = envs.reset(seed=[0, 1])
     policy = make_policy("mpc", params=spec.nominal, dt=DT)
-    policy.reset(1)
-    envs = cable_env.vector_env.CableRobotVectorEnv(1, scenario=spec)
-    obs, _ = envs.reset(seed=[0])
-    monkeypatch.setattr(
-        MPC, "_solve_one", lambda self, i, *a: np.full(4, spec.nominal.tension_max + 1.0)
+    policy.reset(2)
+    policy.predict(obs, episode_start=np.array([True, True]))
+    # robot 1's QP unsolved without an iterate: T_ref,0 is sent and the step counted
+    no_answer = lambda self, h, g, lo, hi: (  # noqa: E731
+        np.where([[False], [True]], np.nan, np.zeros_like(g)),
+        np.array([True, False]),
     )
-    policy.predict(obs, episode_start=np.array([True]))
-    assert policy.last_feasible.tolist() == [False]
-    np.testing.assert_array_equal(policy.last_command, np.full((1, 4), P.tension_max))
+    monkeypatch.setattr(box_qp.DaqpBatch, "solve", no_answer)
+    policy.predict(obs)
+    np.testing.assert_array_equal(policy.solver_failures, [0, 1])
+    assert np.isfinite(policy.last_command).all()
+    # a command 1 N above T_max is clipped: the controller's own clipping
+    above = lambda self, h, g, lo, hi: (hi + 1.0, np.ones(len(g), dtype=bool))  # noqa: E731
+    monkeypatch.setattr(box_qp.DaqpBatch, "solve", above)
+    policy.predict(obs)
+    assert policy.last_feasible.tolist() == [False, False]
+    np.testing.assert_array_equal(policy.last_command, np.full((2, 4), P.tension_max))
+
+
+def random_box_qps(n: int, size: int = 4 * 20, seed: int = 0):
+    """Convex box QPs shaped like the MPC's (SPD Hessian, some bounds active)."""
+    rng = np.random.default_rng(seed)
+    m = rng.standard_normal((n, size, size))
+    hess = m @ m.transpose(0, 2, 1) / size + 1e-2 * np.eye(size)
+    grad = 2.0 * rng.standard_normal((n, size))
+    lo, hi = -rng.uniform(0.5, 2.0, (n, size)), rng.uniform(0.5, 2.0, (n, size))
+    return hess, grad, lo, hi
+
+
+def kkt_residual(hess, grad, lo, hi, z):
+    """Largest violation of the box QP's optimality conditions at z (projected gradient)."""
+    step = np.clip(z - (np.einsum("nij,nj->ni", hess, z) + grad), lo, hi)
+    return np.abs(step - z).max()
+
+
+@pytest.mark.parametrize("solver", list(box_qp.SOLVERS))
+def test_batched_solve_equals_the_per_robot_solve(solver):
+    """A batch of random box QPs: each row is the QP's solution, as solved alone."""
+    pytest.importorskip({"proxqp": "proxsuite"}.get(solver, solver))
+    hess, grad, lo, hi = random_box_qps(5)
+    batch = box_qp.SOLVERS[solver](5, hess.shape[1], NU, 1e-9, 100000)
+    z, solved = batch.solve(hess, grad, lo, hi)
+    assert solved.all()
+    assert (z >= lo - 1e-6).all() and (z <= hi + 1e-6).all()
+    assert ((z <= lo + 1e-6) | (z >= hi - 1e-6)).any()  # some bounds are active
+    assert kkt_residual(hess, grad, lo, hi, z) < 1e-5
+    for i in range(5):
+        one = box_qp.SOLVERS[solver](1, hess.shape[1], NU, 1e-9, 100000)
+        zi, ok = one.solve(hess[i : i + 1], grad[i : i + 1], lo[i : i + 1], hi[i : i + 1])
+        assert ok.all()
+        np.testing.assert_allclose(zi[0], z[i], atol=1e-5)
+    # and every solver gives DAQP's answer
+    ref, _ = box_qp.DaqpBatch(5, hess.shape[1], NU, 1e-9, 100000).solve(hess, grad, lo, hi)
+    np.testing.assert_allclose(z, ref, atol=1e-5)
+
+
+def test_condensed_problem_equals_the_explicit_products():
+    """The numba condensing against Γ built stage by stage and ΣΓᵀQΓ, ΣΓᵀQf in numpy."""
+    rng = np.random.default_rng(1)
+    n, h = 3, 6
+    a = np.eye(NX) + 0.1 * rng.standard_normal((n, h, NX, NX))
+    b = rng.standard_normal((n, h, NX, NU))
+    c, x0, q = rng.standard_normal((n, h, NX)), rng.standard_normal((n, NX)), rng.random((n, NX))
+    hess, grad, free = condense(a, b, c, x0, q)
+    for i in range(n):
+        gam, f = np.zeros((h + 1, NX, NU * h)), np.zeros((h + 1, NX))
+        f[0] = x0[i]
+        for k in range(h):
+            gam[k + 1] = a[i, k] @ gam[k]
+            gam[k + 1][:, NU * k : NU * (k + 1)] += b[i, k]
+            f[k + 1] = a[i, k] @ f[k] + c[i, k]
+        h_ref = sum(gam[k].T @ np.diag(q[i]) @ gam[k] for k in range(1, h + 1))
+        g_ref = sum(gam[k].T @ (q[i] * f[k]) for k in range(1, h + 1))
+        np.testing.assert_allclose(hess[i], h_ref, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(grad[i], g_ref, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(free[i], f, rtol=1e-12, atol=1e-12)
+
+
+def test_mpc_solvers_give_the_same_closed_loop():
+    """The QP is the same whatever solves it: the commands agree to solver tolerance."""
+    spec = replace(get_scenario("paper"), duration=0.3)
+    errors = {}
+    for solver in box_qp.SOLVERS:
+        try:
+            policy = make_policy("mpc", params=spec.nominal, dt=DT, solver=solver, eps=1e-8)
+        except ImportError:
+            continue
+        errors[solver] = rollout(policy, spec, [0]).traces[0].error
+    for solver, err in errors.items():
+        np.testing.assert_allclose(err, errors["daqp"], atol=1e-7, err_msg=solver)
