@@ -73,23 +73,25 @@ def _condense_one(a, b, c, x0, q, hess, grad, free, gam, s, tmp, y, lam, lam2):
                 hess[col, nu * l + cl] = out[col]
         if l == 0:
             break
-        # S_l = Q + A_lᵀ S_{l+1} A_l,  λ_l = Q f_l + A_lᵀ λ_{l+1}
-        for r in range(nx):
+        # S_l = Q + A_lᵀ S_{l+1} A_l,  λ_l = Q f_l + A_lᵀ λ_{l+1}, over A's nonzeros
+        tmp[:, :] = 0.0
+        for t in range(nx):
             for col in range(nx):
-                acc = 0.0
-                for t in range(nx):
-                    acc += s[r, t] * a[l, t, col]
-                tmp[r, col] = acc
+                atc = a[l, t, col]
+                if atc != 0.0:
+                    for r in range(nx):
+                        tmp[r, col] += s[r, t] * atc
+        s[:, :] = 0.0
         for r in range(nx):
-            acc = q[r] * free[l, r]
-            for t in range(nx):
-                acc += a[l, t, r] * lam[t]
-            lam2[r] = acc
-            for col in range(nx):
-                acc = q[r] if r == col else 0.0
-                for t in range(nx):
-                    acc += a[l, t, r] * tmp[t, col]
-                s[r, col] = acc
+            s[r, r] = q[r]
+            lam2[r] = q[r] * free[l, r]
+        for t in range(nx):
+            for r in range(nx):
+                atr = a[l, t, r]
+                if atr != 0.0:
+                    lam2[r] += atr * lam[t]
+                    for col in range(nx):
+                        s[r, col] += atr * tmp[t, col]
         lam[:] = lam2
 
 

@@ -51,7 +51,7 @@ class KalmanFilter:
     def __init__(
         self,
         dt: float,
-        accel_std: float = 1.0,
+        accel_std: float = 1.25,
         forgetting: float = 0.02,
         measurement_var: tuple[float, float] | None = None,
     ) -> None:

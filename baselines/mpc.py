@@ -141,7 +141,7 @@ class MPC:
         max_iter: int = 400,
         solver: str = "daqp",
         estimator: str = "kalman",
-        accel_std: float = 1.0,
+        accel_std: float = 1.25,
     ) -> None:
         if disturbance not in ("observer", "true"):
             raise ValueError(f"MPC disturbance must be 'observer' or 'true', got {disturbance!r}")
