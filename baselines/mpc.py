@@ -1,4 +1,4 @@
-"""Linear time-varying model predictive control of the payload with winch lag (OSQP).
+"""Linear time-varying model predictive control of the payload with winch lag (DAQP).
 
 Two policies share this module: ``mpc`` (observation only) and the privileged
 ``mpc-oracle``.
@@ -21,7 +21,8 @@ This is linear in (x, u): the only approximation is W frozen over the step at th
 reference (its change with a mm of error moves the cable force by ~0.01 % of the
 weight). F_k is the disturbance: for ``mpc`` the observer's d̂ (nominal plant,
 initialised at the episode start from the measured tensions) held over the horizon,
-D = 0; for ``mpc-oracle`` the true wind force on the reference, F_k = F_w(V_w(t_k),
+D = 0, with x₀ and the observer's inputs from the state estimate below; for
+``mpc-oracle`` the true wind force on the reference, F_k = F_w(V_w(t_k),
 v_k) with the wind V_w previewed exactly (:func:`cable_env.preview.wind_series`,
 averaged over the step) plus the true F_ext, and D_k = ∂F_w/∂q̇ − c_v the aerodynamic
 and viscous damping, all on the true plant (mass, area, drag coefficient, winch lag,
@@ -40,26 +41,49 @@ cable redundancy (one null-space direction the tracking cost does not see). Hard
 constraints T_min ≤ u_k ≤ T_max (the nominal bounds for ``mpc``, the true ones for
 ``mpc-oracle``); the tensions then stay in bounds too, as convex combinations.
 
-**Solver.** One OSQP problem per robot, set up once with a fixed sparsity pattern
-(explicit zeros kept); every step updates the cost vector, the equality bounds
-(measured x₀, affine terms) and the values of the dynamics entries
-(``update(q=..., l=..., u=..., Ax=...)``), warm-starts from the previous solution
-shifted by one step, and solves. The command sent is u₀ clipped to the bounds (OSQP
-satisfies them to its tolerance; the clip makes them exact). ``last_feasible`` says
-whether u₀ needed clipping beyond that tolerance (the evaluator's ``clipped_fraction``
-counts it as the controller's own clipping). A step whose QP OSQP does not solve to
-tolerance (the iteration cap, an inaccurate or infeasible answer) still sends its
-finite iterate, or T_ref,0 if there is none, and is counted per robot in
-``solver_failures`` (reset with the episodes). The per-episode metrics do not carry that
-count (they are one schema for every policy); read it from the policy after a rollout.
+**Condensed QP, solved over the batch.** The prediction is written in deviations from
+the reference (δx = x − (q_d, q̇_d, T_ref), δu = u − T_ref; mm, mm/s and N, so every
+variable is of order one) and condensed onto the inputs: x_k = Γ_k δU + f_k
+(:func:`baselines.condensing.condense`, one compiled call per batch), which leaves a
+dense QP in the 4H commands with box constraints only,
+
+    min ½ δUᵀ (Σ Γ_kᵀ Q Γ_k + R) δU + (Σ Γ_kᵀ Q f_k + r)ᵀ δU,  T_min − T_ref ≤ δU ≤ T_max − T_ref,
+
+the same QP as the sparse one in (x, u) (R, the rate and reference-tension weights, is
+built once per batch). A library solver takes the whole batch
+(:mod:`baselines.box_qp`; ``solver="daqp"`` by default, the fastest of the candidates
+compared in ``docs/mpc.md``; ``"proxqp"``, ``"piqp"`` and ``"osqp"``, one block-diagonal
+problem over the batch, give the same answer to tolerance), warm-started from the
+previous plan shifted by one stage (DAQP: its active set). The command sent is u₀
+clipped to the bounds (the solver meets them to its tolerance; the clip makes them
+exact). ``last_feasible`` says whether u₀ needed clipping beyond that tolerance (the
+evaluator's ``clipped_fraction`` counts it as the controller's own clipping). A step
+whose QP the solver does not solve to tolerance (the iteration cap, an infeasible
+answer) still sends its finite iterate, or T_ref,0 if there is none, and is counted per
+robot in ``solver_failures`` (reset with the episodes). The per-episode metrics do not
+carry that count (they are one schema for every policy); read it from the policy after
+a rollout. ``last_prediction`` is the plan's x₁ (deviations), ``last_plan`` the planned
+commands.
+
+**State estimate** (``mpc`` only; ``estimator="kalman"``). Raw noisy samples fed to a
+high-gain MPC become tension chattering, so ``mpc`` uses the Kalman estimate of
+position and velocity of :class:`baselines.estimator.KalmanFilter`, whose input is the
+tension model's acceleration (W(q̂) T̃ + d̂ − G)/m (nominal mass, measured tensions, the
+observer's d̂) and whose measurement noise is estimated online: with clean sensors the
+estimate is the measurement (every noise-free row keeps its numbers), with noisy ones
+the filter settles to the steady-state gain. The observer reads the same estimate.
+σ_a = 1.25 m/s² (``accel_std``) was chosen on train-split winds with the
+``sensor-noise`` sensor block added (``docs/mpc.md``). ``mpc-oracle`` reads the true
+state: there is nothing to estimate, and it keeps no filter.
 
 **Horizon and weights** (the defaults, equal to the tuned preset) come from a small
 coordinate grid on the train split only, run by ``scripts/tune_baselines.py`` with the
 objective of every other tuned preset (RMSE + 1e-5 m per N/s of tension variation):
 H = 20 steps (0.2 s, four winch time constants; 10 and 15 scored worse, and longer
-horizons would break the 2 ms budget), w_v = 1e4 s²/m², w_Δ = 1e-2 /N² (1e-3 and 1e-1
-scored worse), w_T = 1e-3 /N²; w_q = 1e6 /m² fixes the scale (1 per mm²). The grid and
-its scores are in ``baselines/tuned_gains.json``; ``mpc-oracle`` takes the same weights.
+horizons would have broken the 2 ms budget of the first, OSQP, implementation),
+w_v = 1e4 s²/m², w_Δ = 1e-2 /N² (1e-3 and 1e-1 scored worse), w_T = 1e-3 /N²;
+w_q = 1e6 /m² fixes the scale (1 per mm²). The grid and its scores are in
+``baselines/tuned_gains.json``; ``mpc-oracle`` takes the same weights.
 """
 
 from __future__ import annotations
@@ -83,7 +107,8 @@ __all__ = ["MPC", "lag_coefficients"]
 
 NX, NU = 10, 4  # state (q, q̇, T) and input (T_cmd) sizes
 # The QP holds positions in mm and velocities in mm/s: with tensions in N every variable
-# is of order one, which OSQP's first-order iterations need to converge in few steps.
+# is of order one: a well-conditioned condensed Hessian, and few iterations for the
+# first-order solvers (OSQP, ProxQP).
 MM = 1e3
 
 
@@ -119,8 +144,12 @@ class MPC:
         observer_bandwidth: c of the observer, rad/s.
         true_params: the true plant for ``"true"`` (default ``params``); ``prepare``
             overrides it per robot and brings the wind preview.
-        eps: OSQP's absolute and relative tolerance.
-        max_iter: OSQP's iteration cap per step.
+        eps: the solver's tolerance (ProxQP, PIQP, OSQP; DAQP, an active-set method,
+            solves to its own fixed tolerances).
+        max_iter: the solver's iteration cap per step.
+        solver: the QP solver, a name of :data:`baselines.box_qp.SOLVERS`.
+        estimator: ``"kalman"`` (the state estimate above) or ``"none"`` (raw samples).
+        accel_std: σ_a of the Kalman filter, m/s².
     """
 
     name = "mpc"
@@ -196,7 +225,7 @@ class MPC:
         self.last_feasible = np.zeros(0, dtype=bool)
         self.last_estimate = np.zeros((0, 3))
         self.last_command = np.zeros((0, 4))
-        # per robot: steps whose QP OSQP did not solve to tolerance (iteration cap,
+        # per robot: steps whose QP the solver did not solve to tolerance (iteration cap,
         # inaccurate or infeasible; a finite iterate is still used, else T_ref,0)
         self.solver_failures = np.zeros(0, dtype=np.int64)
         self._fresh = np.zeros(0, dtype=bool)
