@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 __all__ = ["KalmanFilter"]
 
@@ -99,39 +100,75 @@ class KalmanFilter:
     def correct(self, position: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Fuse this step's measurements; returns (q̂, q̇̂), each (N, 3)."""
         y = np.stack([position, velocity], axis=-1)  # (N, 3, 2)
-        self._estimate_noise(y)
-        r = self.noise()
-        first = self.count == 0
-        # S = P⁻ + R, K = P⁻ S⁻¹ (2 × 2, shared by the axes)
-        s_mat = self.p_prior + r[:, :, None] * np.eye(2)
-        k = self.p_prior @ np.linalg.inv(s_mat)
-        est = self.prior + np.einsum("nij,naj->nai", k, y - self.prior)
-        p = self.p_prior - k @ self.p_prior
-        est[first] = y[first]
-        p[first] = r[first][:, :, None] * np.eye(2)
-        self.s, self.p = est, 0.5 * (p + p.transpose(0, 2, 1))
-        self.hist_y[:, 1] = self.hist_y[:, 0]
-        self.hist_y[:, 0] = y
-        self.count += 1
-        return est[..., 0], est[..., 1]
+        fixed = self.fixed_r is not None
+        r_fixed = self.fixed_r if fixed else np.zeros(2)
+        _correct(
+            y, self.prior, self.p_prior, self.hist_y, self.accel, self.hist_a, self.count,
+            self.moment, self.weight, r_fixed, fixed, self.forgetting, self.dt, self.s, self.p,
+        )  # fmt: skip
+        return self.s[..., 0].copy(), self.s[..., 1].copy()
 
     def predict(self, accel: np.ndarray) -> None:
         """Propagate over the step to come with the model acceleration ``accel`` (N, 3)."""
-        self.hist_a = self.accel
-        self.accel = np.asarray(accel, dtype=float).copy()
+        self.hist_a[:] = self.accel
+        self.accel[:] = accel
         self.prior = np.einsum("ij,naj->nai", self.f, self.s) + self.g * self.accel[..., None]
         self.p_prior = self.f @ self.p @ self.f.T + self.q_proc
 
-    def _estimate_noise(self, y: np.ndarray) -> None:
-        ready = self.count >= 2
-        if self.fixed_r is not None or not ready.any():
-            return
-        dt = self.dt
-        y1, y2 = self.hist_y[:, 0], self.hist_y[:, 1]
-        a1, a2 = self.accel, self.hist_a
-        d_q = y[..., 0] - 2 * y1[..., 0] + y2[..., 0] - 0.5 * dt * dt * (a1 + a2)
-        d_v = (y[..., 1] - y1[..., 1] - dt * a1) - (y1[..., 1] - y2[..., 1] - dt * a2)
-        sample = np.stack([np.mean(d_q**2, axis=1), np.mean(d_v**2, axis=1)], axis=1)
-        alpha = self.forgetting
-        self.moment[ready] = (1 - alpha) * self.moment[ready] + alpha * sample[ready]
-        self.weight[ready] = (1 - alpha) * self.weight[ready] + alpha
+
+@njit(cache=True)
+def _correct(y, prior, p_prior, hist_y, accel, hist_a, count, moment, weight, r_fixed, fixed,
+             alpha, dt, s_out, p_out):  # fmt: skip
+    """One correction per robot, in place: noise estimate, gain, update, history."""
+    for i in range(y.shape[0]):
+        # R̂ from the differences (module docstring), once two earlier samples exist
+        if not fixed and count[i] >= 2:
+            sq, sv = 0.0, 0.0
+            for ax in range(3):
+                a1, a2 = accel[i, ax], hist_a[i, ax]
+                y1, y2 = hist_y[i, 0, ax], hist_y[i, 1, ax]
+                d_q = y[i, ax, 0] - 2.0 * y1[0] + y2[0] - 0.5 * dt * dt * (a1 + a2)
+                d_v = (y[i, ax, 1] - y1[1] - dt * a1) - (y1[1] - y2[1] - dt * a2)
+                sq += d_q * d_q / 3.0
+                sv += d_v * d_v / 3.0
+            moment[i, 0] = (1.0 - alpha) * moment[i, 0] + alpha * sq
+            moment[i, 1] = (1.0 - alpha) * moment[i, 1] + alpha * sv
+            weight[i] = (1.0 - alpha) * weight[i] + alpha
+        if fixed:
+            r0, r1 = r_fixed[0], r_fixed[1]
+        elif weight[i] > 0:
+            r0 = max(moment[i, 0] / (6.0 * weight[i]), _R_FLOOR)
+            r1 = max(moment[i, 1] / (6.0 * weight[i]), _R_FLOOR)
+        else:
+            r0 = r1 = _R_FLOOR
+        if count[i] == 0:  # the first measurement is taken as it is
+            for ax in range(3):
+                s_out[i, ax, 0], s_out[i, ax, 1] = y[i, ax, 0], y[i, ax, 1]
+            p_out[i, 0, 0], p_out[i, 0, 1], p_out[i, 1, 0], p_out[i, 1, 1] = r0, 0.0, 0.0, r1
+        else:
+            # K = P⁻ (P⁻ + R)⁻¹, 2 × 2 in closed form; ŝ = s⁻ + K ν; P = (I − K) P⁻
+            p00, p01, p11 = (
+                p_prior[i, 0, 0],
+                0.5 * (p_prior[i, 0, 1] + p_prior[i, 1, 0]),
+                p_prior[i, 1, 1],
+            )
+            s00, s11 = p00 + r0, p11 + r1
+            det = s00 * s11 - p01 * p01
+            i00, i01, i11 = s11 / det, -p01 / det, s00 / det
+            k00, k01 = p00 * i00 + p01 * i01, p00 * i01 + p01 * i11
+            k10, k11 = p01 * i00 + p11 * i01, p01 * i01 + p11 * i11
+            for ax in range(3):
+                n0, n1 = y[i, ax, 0] - prior[i, ax, 0], y[i, ax, 1] - prior[i, ax, 1]
+                s_out[i, ax, 0] = prior[i, ax, 0] + k00 * n0 + k01 * n1
+                s_out[i, ax, 1] = prior[i, ax, 1] + k10 * n0 + k11 * n1
+            q00 = p00 - (k00 * p00 + k01 * p01)
+            q01 = p01 - (k00 * p01 + k01 * p11)
+            q10 = p01 - (k10 * p00 + k11 * p01)
+            q11 = p11 - (k10 * p01 + k11 * p11)
+            p_out[i, 0, 0], p_out[i, 1, 1] = q00, q11
+            p_out[i, 0, 1] = p_out[i, 1, 0] = 0.5 * (q01 + q10)
+        for ax in range(3):
+            for j in range(2):
+                hist_y[i, 1, ax, j] = hist_y[i, 0, ax, j]
+                hist_y[i, 0, ax, j] = y[i, ax, j]
+        count[i] += 1
