@@ -93,6 +93,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from baselines.condensing import condense
 from baselines.estimator import KalmanFilter
@@ -289,8 +290,7 @@ class MPC:
         rate, ref = w["rate_weight"][:, None, None], w["tension_weight"][:, None, None]
         self._r = 2 * ref * eye + 2 * rate * (twice * eye - off)
         self._w_rate = w["rate_weight"][:, None, None]
-        lag = np.array([lag_coefficients(t, self.dt) for t in plant.tau[:, 0]])  # (N, 3)
-        self._lag = lag[:, 0, None, None], lag[:, 1, None, None, None], lag[:, 2, None, None, None]
+        self._lag = np.array([lag_coefficients(t, self.dt) for t in plant.tau[:, 0]])  # (N, 3)
         eps, max_iter = self.settings["eps"], self.settings["max_iter"]
         self.qp = SOLVERS[self.solver](n, NU * h, NU, eps, max_iter)
         self._built_for = plant
@@ -474,37 +474,57 @@ class MPC:
         (mm, mm/s, N). The affine term of stage k is the model's step from the reference
         minus the next reference point (zero for a dynamically consistent reference).
         """
-        n, h, dt = len(q), self.horizon, self.dt
-        a, beta, gamma = self._lag
-        m = mass[:, None, None]
-        half = (0.5 * dt * dt / m)[..., None]  # (N, 1, 1, 1)
+        n, h = len(q), self.horizon
         a_mat = np.zeros((n, h, NX, NX))
         b_mat = np.zeros((n, h, NX, NU))
-        eye3 = np.eye(3)
-        a_mat[:, :, 0:3, 0:3] = eye3
-        if damp is None:
-            a_mat[:, :, 0:3, 3:6] = dt * eye3
-            a_mat[:, :, 3:6, 3:6] = eye3
-        else:
-            a_mat[:, :, 0:3, 3:6] = dt * eye3 + half * damp  # ∂q⁺/∂q̇
-            a_mat[:, :, 3:6, 3:6] = eye3 + dt * damp / m[..., None]  # ∂q̇⁺/∂q̇
-        # q and q̇ rows in mm and mm/s: the tension columns scale by MM
-        kq, kv = MM * half * w_mat, MM * (dt / m[..., None]) * w_mat
-        a_mat[:, :, 0:3, 6:10] = gamma * kq
-        a_mat[:, :, 3:6, 6:10] = beta * kv
-        b_mat[:, :, 0:3] = (1 - gamma) * kq
-        b_mat[:, :, 3:6] = (1 - beta) * kv
-        idx = np.arange(6, 10)
-        a_mat[:, :, idx, idx] = a
-        b_mat[:, :, idx, idx - 6] = 1 - a
-        acc = np.einsum("nkij,nkj->nki", w_mat, t_ref) / m + affine
-        if damp is not None:
-            acc += np.einsum("nkij,nkj->nki", damp, v_ref[:, :h]) / m
         c = np.zeros((n, h, NX))
-        c[:, :, 0:3] = MM * (q_ref[:, :h] + dt * v_ref[:, :h] + 0.5 * dt * dt * acc - q_ref[:, 1:])
-        c[:, :, 3:6] = MM * (v_ref[:, :h] + dt * acc - v_ref[:, 1:])
-        c[:, :-1, 6:10] = t_ref[:, :-1] - t_ref[:, 1:]
+        if damp is None:
+            damp = np.zeros((n, h, 3, 3))
+        _stage_kernel(
+            w_mat, damp, t_ref, affine, q_ref, v_ref, mass, self._lag, self.dt, a_mat, b_mat, c
+        )
         x0 = np.concatenate(
             [MM * (q - q_ref[:, 0]), MM * (v - v_ref[:, 0]), tens - t_ref[:, 0]], axis=1
         )
         return a_mat, b_mat, c, x0
+
+
+@njit(cache=True)
+def _stage_kernel(w_mat, damp, t_ref, affine, q_ref, v_ref, mass, lag, dt, a_mat, b_mat, c):
+    """A_k, B_k and c_k of every robot and stage, in place (see ``MPC._stages``).
+
+    Rows q (mm), q̇ (mm/s), T (N); with h = dt²/2m:
+    A = [[I, dt I + h D, MM h γ W], [0, I + (dt/m) D, MM (dt/m) β W], [0, 0, a I]],
+    B = [[MM h (1 − γ) W], [MM (dt/m)(1 − β) W], [(1 − a) I]], and c the model's step
+    from the reference (acceleration (W T_ref + D q̇_d)/m + affine) minus the next
+    reference point.
+    """
+    n, h = w_mat.shape[0], w_mat.shape[1]
+    for i in range(n):
+        m = mass[i]
+        a, beta, gamma = lag[i, 0], lag[i, 1], lag[i, 2]
+        half = 0.5 * dt * dt / m
+        for k in range(h):
+            for r in range(3):
+                a_mat[i, k, r, r] = 1.0
+                acc = affine[i, k, r]
+                for j in range(3):
+                    d = damp[i, k, r, j]
+                    a_mat[i, k, r, 3 + j] = half * d + (dt if r == j else 0.0)
+                    a_mat[i, k, 3 + r, 3 + j] = dt * d / m + (1.0 if r == j else 0.0)
+                    acc += d * v_ref[i, k, j] / m
+                for j in range(4):
+                    wq, wv = MM * half * w_mat[i, k, r, j], MM * dt / m * w_mat[i, k, r, j]
+                    a_mat[i, k, r, 6 + j] = gamma * wq
+                    a_mat[i, k, 3 + r, 6 + j] = beta * wv
+                    b_mat[i, k, r, j] = (1.0 - gamma) * wq
+                    b_mat[i, k, 3 + r, j] = (1.0 - beta) * wv
+                    acc += w_mat[i, k, r, j] * t_ref[i, k, j] / m
+                qr, vr = q_ref[i, k, r], v_ref[i, k, r]
+                c[i, k, r] = MM * (qr + dt * vr + 0.5 * dt * dt * acc - q_ref[i, k + 1, r])
+                c[i, k, 3 + r] = MM * (vr + dt * acc - v_ref[i, k + 1, r])
+            for j in range(4):
+                a_mat[i, k, 6 + j, 6 + j] = a
+                b_mat[i, k, 6 + j, j] = 1.0 - a
+                if k < h - 1:
+                    c[i, k, 6 + j] = t_ref[i, k, j] - t_ref[i, k + 1, j]
