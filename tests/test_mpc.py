@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 from dataclasses import replace
 
 import numpy as np
@@ -285,10 +286,9 @@ def test_mpc_solvers_give_the_same_closed_loop():
     spec = replace(get_scenario("paper"), duration=0.3)
     errors = {}
     for solver in box_qp.SOLVERS:
-        try:
-            policy = make_policy("mpc", params=spec.nominal, dt=DT, solver=solver, eps=1e-8)
-        except ImportError:
-            continue
+        if importlib.util.find_spec({"proxqp": "proxsuite"}.get(solver, solver)) is None:
+            continue  # an optional candidate that is not installed
+        policy = make_policy("mpc", params=spec.nominal, dt=DT, solver=solver, eps=1e-8)
         errors[solver] = rollout(policy, spec, [0]).traces[0].error
     for solver, err in errors.items():
         np.testing.assert_allclose(err, errors["daqp"], atol=1e-7, err_msg=solver)
