@@ -1,4 +1,4 @@
-"""Linear time-varying model predictive control of the payload with winch lag (OSQP).
+"""Linear time-varying model predictive control of the payload with winch lag (DAQP).
 
 Two policies share this module: ``mpc`` (observation only) and the privileged
 ``mpc-oracle``.
@@ -21,7 +21,8 @@ This is linear in (x, u): the only approximation is W frozen over the step at th
 reference (its change with a mm of error moves the cable force by ~0.01 % of the
 weight). F_k is the disturbance: for ``mpc`` the observer's d̂ (nominal plant,
 initialised at the episode start from the measured tensions) held over the horizon,
-D = 0; for ``mpc-oracle`` the true wind force on the reference, F_k = F_w(V_w(t_k),
+D = 0, with x₀ and the observer's inputs from the state estimate below; for
+``mpc-oracle`` the true wind force on the reference, F_k = F_w(V_w(t_k),
 v_k) with the wind V_w previewed exactly (:func:`cable_env.preview.wind_series`,
 averaged over the step) plus the true F_ext, and D_k = ∂F_w/∂q̇ − c_v the aerodynamic
 and viscous damping, all on the true plant (mass, area, drag coefficient, winch lag,
@@ -40,26 +41,49 @@ cable redundancy (one null-space direction the tracking cost does not see). Hard
 constraints T_min ≤ u_k ≤ T_max (the nominal bounds for ``mpc``, the true ones for
 ``mpc-oracle``); the tensions then stay in bounds too, as convex combinations.
 
-**Solver.** One OSQP problem per robot, set up once with a fixed sparsity pattern
-(explicit zeros kept); every step updates the cost vector, the equality bounds
-(measured x₀, affine terms) and the values of the dynamics entries
-(``update(q=..., l=..., u=..., Ax=...)``), warm-starts from the previous solution
-shifted by one step, and solves. The command sent is u₀ clipped to the bounds (OSQP
-satisfies them to its tolerance; the clip makes them exact). ``last_feasible`` says
-whether u₀ needed clipping beyond that tolerance (the evaluator's ``clipped_fraction``
-counts it as the controller's own clipping). A step whose QP OSQP does not solve to
-tolerance (the iteration cap, an inaccurate or infeasible answer) still sends its
-finite iterate, or T_ref,0 if there is none, and is counted per robot in
-``solver_failures`` (reset with the episodes). The per-episode metrics do not carry that
-count (they are one schema for every policy); read it from the policy after a rollout.
+**Condensed QP, solved over the batch.** The prediction is written in deviations from
+the reference (δx = x − (q_d, q̇_d, T_ref), δu = u − T_ref; mm, mm/s and N, so every
+variable is of order one) and condensed onto the inputs: x_k = Γ_k δU + f_k
+(:func:`baselines.condensing.condense`, one compiled call per batch), which leaves a
+dense QP in the 4H commands with box constraints only,
+
+    min ½ δUᵀ (Σ Γ_kᵀ Q Γ_k + R) δU + (Σ Γ_kᵀ Q f_k + r)ᵀ δU,  T_min − T_ref ≤ δU ≤ T_max − T_ref,
+
+the same QP as the sparse one in (x, u) (R, the rate and reference-tension weights, is
+built once per batch). A library solver takes the whole batch
+(:mod:`baselines.box_qp`; ``solver="daqp"`` by default, the fastest of the candidates
+compared in ``docs/mpc.md``; ``"proxqp"``, ``"piqp"`` and ``"osqp"``, one block-diagonal
+problem over the batch, give the same answer to tolerance), warm-started from the
+previous plan shifted by one stage (DAQP: its active set). The command sent is u₀
+clipped to the bounds (the solver meets them to its tolerance; the clip makes them
+exact). ``last_feasible`` says whether u₀ needed clipping beyond that tolerance (the
+evaluator's ``clipped_fraction`` counts it as the controller's own clipping). A step
+whose QP the solver does not solve to tolerance (the iteration cap, an infeasible
+answer) still sends its finite iterate, or T_ref,0 if there is none, and is counted per
+robot in ``solver_failures`` (reset with the episodes). The per-episode metrics do not
+carry that count (they are one schema for every policy); read it from the policy after
+a rollout. ``last_prediction`` is the plan's x₁ (deviations), ``last_plan`` the planned
+commands.
+
+**State estimate** (``mpc`` only; ``estimator="kalman"``). Raw noisy samples fed to a
+high-gain MPC become tension chattering, so ``mpc`` uses the Kalman estimate of
+position and velocity of :class:`baselines.estimator.KalmanFilter`, whose input is the
+tension model's acceleration (W(q̂) T̃ + d̂ − G)/m (nominal mass, measured tensions, the
+observer's d̂) and whose measurement noise is estimated online: with clean sensors the
+estimate is the measurement (every noise-free row keeps its numbers), with noisy ones
+the filter settles to the steady-state gain. The observer reads the same estimate.
+σ_a = 1.25 m/s² (``accel_std``) was chosen on train-split winds with the
+``sensor-noise`` sensor block added (``docs/mpc.md``). ``mpc-oracle`` reads the true
+state: there is nothing to estimate, and it keeps no filter.
 
 **Horizon and weights** (the defaults, equal to the tuned preset) come from a small
 coordinate grid on the train split only, run by ``scripts/tune_baselines.py`` with the
 objective of every other tuned preset (RMSE + 1e-5 m per N/s of tension variation):
 H = 20 steps (0.2 s, four winch time constants; 10 and 15 scored worse, and longer
-horizons would break the 2 ms budget), w_v = 1e4 s²/m², w_Δ = 1e-2 /N² (1e-3 and 1e-1
-scored worse), w_T = 1e-3 /N²; w_q = 1e6 /m² fixes the scale (1 per mm²). The grid and
-its scores are in ``baselines/tuned_gains.json``; ``mpc-oracle`` takes the same weights.
+horizons would have broken the 2 ms budget of the first, OSQP, implementation),
+w_v = 1e4 s²/m², w_Δ = 1e-2 /N² (1e-3 and 1e-1 scored worse), w_T = 1e-3 /N²;
+w_q = 1e6 /m² fixes the scale (1 per mm²). The grid and its scores are in
+``baselines/tuned_gains.json``; ``mpc-oracle`` takes the same weights.
 """
 
 from __future__ import annotations
@@ -69,8 +93,10 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
+from numba import njit
 
+from baselines.condensing import condense
+from baselines.estimator import KalmanFilter
 from baselines.observer import DisturbanceObserver
 from baselines.oracle import PlantArrays, non_cable_force, read_info
 from baselines.policy import decode_batch
@@ -82,7 +108,8 @@ __all__ = ["MPC", "lag_coefficients"]
 
 NX, NU = 10, 4  # state (q, q̇, T) and input (T_cmd) sizes
 # The QP holds positions in mm and velocities in mm/s: with tensions in N every variable
-# is of order one, which OSQP's first-order iterations need to converge in few steps.
+# is of order one: a well-conditioned condensed Hessian, and few iterations for the
+# first-order solvers (OSQP, ProxQP).
 MM = 1e3
 
 
@@ -103,108 +130,6 @@ def _gain(value: Any, n: int, name: str) -> np.ndarray:
     return arr
 
 
-class _Problem:
-    """The QP of one robot: built once, then only updated and solved."""
-
-    def __init__(self, horizon, weights, tension_bounds, settings) -> None:
-        import osqp  # heavy optional solver: imported by the policy that needs it
-
-        h = horizon
-        self.h = h
-        self.nx_all = NX * (h + 1)
-        self.nz = self.nx_all + NU * h
-        w_q, w_v, w_rate, w_ref = weights
-        self.w = weights
-        self.tmin, self.tmax = tension_bounds
-        # ---- cost ½ zᵀ P z + pᵀ z (P constant: only p changes)
-        diag = np.zeros(self.nz)
-        for k in range(1, h + 1):
-            diag[NX * k : NX * k + 3] = 2 * w_q / MM**2
-            diag[NX * k + 3 : NX * k + 6] = 2 * w_v / MM**2
-        ui = self.nx_all + np.arange(NU * h)
-        stage = np.repeat(np.arange(h), NU)
-        # rate: u_0 pays (u_0 − u_prev)², interior stages two differences, the last one.
-        diag[ui] = 2 * w_ref + 2 * w_rate * np.where(stage < h - 1, 2.0, 1.0)
-        rows, cols, vals = list(range(self.nz)), list(range(self.nz)), list(diag)
-        off = ui[: NU * (h - 1)]
-        rows += list(off)
-        cols += list(off + NU)
-        vals += [-2 * w_rate] * len(off)
-        self.P = sp.csc_matrix((vals, (rows, cols)), shape=(self.nz, self.nz))
-        # ---- constraints: x_0 = x̂; x_{k+1} − A_k x_k − B_k u_k = c_k; T_min ≤ u ≤ T_max
-        r, c = [], []
-        r += list(range(NX))
-        c += list(range(NX))
-        for k in range(h):
-            row0, xk, xk1, uk = NX * (k + 1), NX * k, NX * (k + 1), self.nx_all + NU * k
-            for i in range(NX):  # + x_{k+1}
-                r.append(row0 + i)
-                c.append(xk1 + i)
-            for i in range(3):  # q rows: q (I), q̇ (dense), T (dense), u (dense)
-                r += [row0 + i] * (1 + 3 + 4 + 4)
-                c += [xk + i, *range(xk + 3, xk + 6), *range(xk + 6, xk + 10)]
-                c += list(range(uk, uk + 4))
-            for i in range(3, 6):  # q̇ rows: q̇ (dense), T (dense), u (dense)
-                r += [row0 + i] * (3 + 4 + 4)
-                c += [*range(xk + 3, xk + 6), *range(xk + 6, xk + 10), *range(uk, uk + 4)]
-            for i in range(6, 10):  # T rows: T (diag), u (diag)
-                r += [row0 + i] * 2
-                c += [xk + i, uk + i - 6]
-        box0 = NX * (h + 1)
-        for j in range(NU * h):
-            r.append(box0 + j)
-            c.append(self.nx_all + j)
-        self.m = box0 + NU * h
-        coo_r, coo_c = np.array(r), np.array(c)
-        # Place COO entries in CSC order once; every update writes values in that order.
-        probe = sp.csc_matrix(
-            (np.arange(1, len(r) + 1, dtype=float), (coo_r, coo_c)), shape=(self.m, self.nz)
-        )
-        probe.sort_indices()
-        self.perm = probe.data.astype(np.int64) - 1
-        self.nnz = len(r)
-        self.l = np.zeros(self.m)
-        self.u = np.zeros(self.m)
-        self.l[box0:], self.u[box0:] = self.tmin, self.tmax
-        self.box0 = box0
-        self.solver = osqp.OSQP()
-        self._A_probe = probe
-        self._settings = settings
-        self._osqp_ready = False
-        self.last = None
-        self.solved = True  # the last solve reached OSQP_SOLVED
-
-    def setup(self, ax: np.ndarray, p: np.ndarray) -> None:
-        a = self._A_probe.copy()
-        a.data = ax[self.perm]
-        self.solver.setup(self.P, p, a, self.l, self.u, **self._settings)
-        self._osqp_ready = True
-
-    def solve(self, ax: np.ndarray, p: np.ndarray) -> np.ndarray:
-        if not self._osqp_ready:
-            self.setup(ax, p)
-        else:
-            self.solver.update(q=p, l=self.l, u=self.u, Ax=ax[self.perm])
-        if self.last is not None:
-            x = self.last
-            shifted = np.concatenate(
-                [x[NX : self.nx_all], x[self.nx_all - NX : self.nx_all],
-                 x[self.nx_all + NU :], x[-NU:]]
-            )  # fmt: skip
-            self.solver.warm_start(x=shifted)
-        res = self.solver.solve(raise_error=False)
-        self.status = res.info.status
-        # Anything but OSQP_SOLVED (1): the iteration cap, an inaccurate or infeasible
-        # answer. A finite iterate is still used (it is the best the step's budget gave).
-        self.solved = res.info.status_val == 1
-        z = res.x
-        if z is None or not np.isfinite(z).all():
-            self.last = None
-            return None
-        self.last = z
-        return z
-
-
 class MPC:
     """LTV MPC over (q, q̇, T) with hard tension bounds; see the module docstring.
 
@@ -220,8 +145,12 @@ class MPC:
         observer_bandwidth: c of the observer, rad/s.
         true_params: the true plant for ``"true"`` (default ``params``); ``prepare``
             overrides it per robot and brings the wind preview.
-        eps: OSQP's absolute and relative tolerance.
-        max_iter: OSQP's iteration cap per step.
+        eps: the solver's tolerance (ProxQP, PIQP, OSQP; DAQP, an active-set method,
+            solves to its own fixed tolerances).
+        max_iter: the solver's iteration cap per step.
+        solver: the QP solver, a name of :data:`baselines.box_qp.SOLVERS`.
+        estimator: ``"kalman"`` (the state estimate above) or ``"none"`` (raw samples).
+        accel_std: σ_a of the Kalman filter, m/s².
     """
 
     name = "mpc"
@@ -240,6 +169,9 @@ class MPC:
         true_params: PlantParams | None = None,
         eps: float = 1e-5,
         max_iter: int = 400,
+        solver: str = "daqp",
+        estimator: str = "kalman",
+        accel_std: float = 1.25,
     ) -> None:
         if disturbance not in ("observer", "true"):
             raise ValueError(f"MPC disturbance must be 'observer' or 'true', got {disturbance!r}")
@@ -265,26 +197,36 @@ class MPC:
             if disturbance == "observer"
             else None
         )
-        self.settings = {
-            "eps_abs": eps,
-            "eps_rel": eps,
-            "max_iter": int(max_iter),
-            "polishing": False,
-            "verbose": False,
-            "warm_starting": True,
-        }
+        if estimator not in ("kalman", "none"):
+            raise ValueError(f"MPC estimator must be 'kalman' or 'none', got {estimator!r}")
+        # The privileged reference reads the true state: there is nothing to estimate.
+        self.kalman = (
+            KalmanFilter(self.dt, accel_std)
+            if estimator == "kalman" and not self.privileged
+            else None
+        )
+        self.last_state = (np.zeros((0, 3)), np.zeros((0, 3)))
+        from baselines.box_qp import SOLVERS
+
+        if solver not in SOLVERS:
+            raise ValueError(f"MPC solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+        self.solver = solver
+        self.settings = {"eps": float(eps), "max_iter": int(max_iter)}
         self.num_envs = 0
         self.truth: PlantArrays | None = None
         self._nominal: PlantArrays | None = None
         self.trajectories: list[Any] | None = None
         self.winds: np.ndarray | None = None  # (N, K + 1, 3) wind preview, m/s
-        self.problems: list[_Problem] = []
+        self.qp = None  # the batched QP solver (baselines.box_qp), built per batch
+        self._built_for: PlantArrays | None = None
+        self.last_plan = np.zeros((0, 0, 4))
+        self.last_prediction = np.zeros((0, NX))
         self.step_count = np.zeros(0, dtype=np.int64)
         self.prev_cmd = np.zeros((0, 4))
         self.last_feasible = np.zeros(0, dtype=bool)
         self.last_estimate = np.zeros((0, 3))
         self.last_command = np.zeros((0, 4))
-        # per robot: steps whose QP OSQP did not solve to tolerance (iteration cap,
+        # per robot: steps whose QP the solver did not solve to tolerance (iteration cap,
         # inaccurate or infeasible; a finite iterate is still used, else T_ref,0)
         self.solver_failures = np.zeros(0, dtype=np.int64)
         self._fresh = np.zeros(0, dtype=bool)
@@ -309,12 +251,14 @@ class MPC:
         n = self.num_envs
         if self.observer is not None:
             self.observer.reset(n)
+        if self.kalman is not None:
+            self.kalman.reset(n)
         self.step_count = np.zeros(n, dtype=np.int64)
         self.solver_failures = np.zeros(n, dtype=np.int64)
         self.last_feasible = np.ones(n, dtype=bool)
         self.prev_cmd = np.zeros((n, 4))
         self._fresh = np.ones(n, dtype=bool)
-        self.problems = []
+        self.qp, self._built_for = None, None
         # A preview belongs to the episodes it was prepared for (prepare follows reset).
         self.truth, self.trajectories, self.winds = None, None, None
 
@@ -328,21 +272,28 @@ class MPC:
         return self._nominal
 
     def _build(self, n: int, plant: PlantArrays) -> None:
+        """The parts of the QP that do not change within an episode: weights, R, solver."""
+        from baselines.box_qp import SOLVERS
+
+        h = self.horizon
         w = {k: _gain(v, n, k) for k, v in self.weights.items()}
-        self.problems = [
-            _Problem(
-                self.horizon,
-                (
-                    w["position_weight"][i],
-                    w["velocity_weight"][i],
-                    w["rate_weight"][i],
-                    w["tension_weight"][i],
-                ),
-                (plant.tension_min[i, 0], plant.tension_max[i, 0]),
-                self.settings,
-            )
-            for i in range(n)
-        ]
+        # state weight on x_1..x_H in the QP's units (mm, mm/s, N): ½ xᵀ Q x
+        self._q = np.zeros((n, NX))
+        self._q[:, 0:3] = 2 * w["position_weight"][:, None] / MM**2
+        self._q[:, 3:6] = 2 * w["velocity_weight"][:, None] / MM**2
+        # input weight: rate (u_0 − u_prev)², interior stages two differences, the last one;
+        # and the pull towards T_ref. ½ Uᵀ R U with R tridiagonal by stage.
+        stage = np.repeat(np.arange(h), NU)
+        twice = np.where(stage < h - 1, 2.0, 1.0)
+        eye = np.eye(NU * h)
+        off = np.eye(NU * h, k=NU) + np.eye(NU * h, k=-NU)
+        rate, ref = w["rate_weight"][:, None, None], w["tension_weight"][:, None, None]
+        self._r = 2 * ref * eye + 2 * rate * (twice * eye - off)
+        self._w_rate = w["rate_weight"][:, None, None]
+        self._lag = np.array([lag_coefficients(t, self.dt) for t in plant.tau[:, 0]])  # (N, 3)
+        eps, max_iter = self.settings["eps"], self.settings["max_iter"]
+        self.qp = SOLVERS[self.solver](n, NU * h, NU, eps, max_iter)
+        self._built_for = plant
 
     def predict(
         self,
@@ -359,31 +310,38 @@ class MPC:
         if episode_start is not None:
             start |= np.asarray(episode_start, dtype=bool).reshape(n)
         plant = self._plant(n)
-        if len(self.problems) != n:
+        if self.qp is None or self._built_for is not plant:
             self._build(n, plant)
+        if self.kalman is not None and start.any():
+            self.kalman.restart(start)
         if self.privileged:
             x = read_info(self.name, info, n)
             q, v, tens = x["q"], x["qd"], x["tensions"]
+        elif self.kalman is not None:
+            q, v = self.kalman.correct(o["position"], o["velocity"])
+            tens = o["tensions"]
         else:
             q, v, tens = o["position"], o["velocity"], o["tensions"]
+        self.last_state = q, v
         if start.any():
             self.step_count[start] = 0
             self.prev_cmd[start] = tens[start]
-            for i in np.flatnonzero(start):
-                self.problems[i].last = None
+            self.qp.forget(start)
             if self.observer is not None:
-                d0 = self.observer.initial_estimate(
-                    o["position"], o["tensions"], o["ref_acceleration"]
-                )
-                self.observer.restart(start, o["velocity"], d0)
+                d0 = self.observer.initial_estimate(q, tens, o["ref_acceleration"])
+                self.observer.restart(start, v, d0)
             self._fresh[start] = False
         if self.observer is not None:
-            d_hat = self.observer.estimate(o["velocity"])
-            self.observer.update(o["position"], o["velocity"], o["tensions"])
+            d_hat = self.observer.estimate(v)
+            self.observer.update(q, v, tens)
         else:
             d_hat = non_cable_force(x["wind_force"], v, plant)
         self.last_estimate = d_hat
         cmd = self._solve(o, q, v, tens, d_hat, plant, x if self.privileged else None)
+        if self.kalman is not None:
+            # the tension model's acceleration over the coming step, the filter's input
+            cable = np.einsum("nij,nj->ni", self._w0, tens)
+            self.kalman.predict((cable + d_hat - plant.weight) / plant.mass)
         self.prev_cmd = cmd
         self.last_command = cmd
         self.step_count += 1
@@ -430,40 +388,23 @@ class MPC:
         if len(plant.groups) > 1:
             for i in range(n):
                 w_mat[i] = geometry.structure_matrix(pos[i], plant.plants[i])
+        self._w0 = w_mat[:, 0]
         m = plant.mass[:, :, None]  # (N, 1, 1)
         gravity = plant.weight[:, None, :]  # (N, 1, 3)
         lin_v = v_ref[:, :h].copy()
         lin_v[:, 0] = v
         if self.privileged:
-            wind = self._wind_preview(x, n)
-            rel = wind - lin_v
-            speed = np.linalg.norm(rel, axis=2, keepdims=True)
-            kd = plant.drag_gain[:, :, None]
-            # the true plant's force: drag on the relative airspeed, the extra force and
-            # the viscous damping −c·v (the same law as oracle's and the env's)
-            force = kd * speed * rel + plant.extra_force[:, None, :]
-            force = force - plant.damping[:, :, None] * lin_v
-            eye = np.eye(3)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                outer = np.where(
-                    speed[..., None] > 0,
-                    rel[..., :, None] * rel[..., None, :] / speed[..., None],
-                    0.0,
-                )
-            damp = -kd[..., None] * (speed[..., None] * eye + outer)
-            damp -= plant.damping[:, :, None, None] * eye
+            force, damp = self._wind_terms(x, n, lin_v, plant)
         else:
             force = np.broadcast_to(d_hat[:, None, :], (n, h, 3))
-            damp = np.zeros((n, h, 3, 3))
+            damp = None
+        dv = 0.0 if damp is None else np.einsum("nkij,nkj->nki", damp, lin_v)
         # affine part of the acceleration: (F_k − G − D_k v_k)/m
-        affine = (force - gravity - np.einsum("nkij,nkj->nki", damp, lin_v)) / m
+        affine = (force - gravity - dv) / m
         # reference tensions: allocation of the reference wrench m q̈_d + G − F
-        f_ref = (
-            m * a_ref[:, :h]
-            + gravity
-            - force
-            - np.einsum("nkij,nkj->nki", damp, v_ref[:, :h] - lin_v)
-        )
+        f_ref = m * a_ref[:, :h] + gravity - force
+        if damp is not None:
+            f_ref = f_ref - np.einsum("nkij,nkj->nki", damp, v_ref[:, :h] - lin_v)
         t_ref = np.empty((n, h, 4))
         feasible0 = np.ones(n, dtype=bool)
         for g in plant.groups:
@@ -472,84 +413,118 @@ class MPC:
             )
             t_ref[g] = alloc.tensions.reshape(len(g), h, 4)
             feasible0[g] = alloc.feasible.reshape(len(g), h)[:, 0]
-        cmd = np.empty((n, 4))
-        # last_feasible: MPC's own command needed no clipping beyond OSQP's tolerance on
-        # the box constraints (10 × eps_abs + eps_rel · T_max, N; an active bound is met
-        # to that tolerance, not clipped). The reference allocation's clipping is not the
-        # controller's: it only matters when the QP fails and T_ref,0 is sent instead.
-        eps = self.settings["eps_abs"], self.settings["eps_rel"]
-        feasible = np.ones(n, dtype=bool)
-        for i in range(n):
-            lo, hi = plant.tension_min[i, 0], plant.tension_max[i, 0]
-            z = self._solve_one(
-                i, q[i], v[i], tens[i], q_ref[i], v_ref[i], w_mat[i], damp[i], affine[i],
-                t_ref[i], plant.mass[i, 0], plant.tau[i, 0],
-            )  # fmt: skip
-            if z is None or not self.problems[i].solved:
-                self.solver_failures[i] += 1
-            if z is None:
-                z = t_ref[i, 0]
-                feasible[i] = feasible0[i]
-            else:
-                tol = 10.0 * (eps[0] + eps[1] * hi)
-                feasible[i] = bool(np.all(z >= lo - tol) and np.all(z <= hi + tol))
-            cmd[i] = np.clip(z, lo, hi)
+        a_mat, b_mat, c_vec, x0 = self._stages(
+            q, v, tens, q_ref, v_ref, w_mat, damp, affine, t_ref, plant.mass[:, 0]
+        )
+        hess, grad, free = condense(a_mat, b_mat, c_vec, x0, self._q)
+        hess += self._r
+        # linear cost of the inputs in deviations: only the command rate has one
+        w_rate = self._w_rate[:, :, 0]
+        lin = np.zeros((n, h, NU))
+        lin[:, 0] += 2 * w_rate * (t_ref[:, 0] - self.prev_cmd)
+        step = t_ref[:, 1:] - t_ref[:, :-1]
+        lin[:, 1:] += 2 * w_rate[:, None] * step
+        lin[:, :-1] -= 2 * w_rate[:, None] * step
+        grad += lin.reshape(n, -1)
+        lo, hi = plant.tension_min[:, :, None], plant.tension_max[:, :, None]
+        z, solved = self.qp.solve(
+            hess, grad, (lo - t_ref).reshape(n, -1), (hi - t_ref).reshape(n, -1)
+        )
+        self.last_plan = z.reshape(n, h, NU) + t_ref  # the planned commands, N
+        self.last_prediction = free[:, 1] + np.einsum("nij,nj->ni", b_mat[:, 0], z[:, :NU])
+        cmd = self.last_plan[:, 0]
+        self.solver_failures += ~solved | np.isnan(cmd[:, 0])
+        # last_feasible: MPC's own command needed no clipping beyond the solver's tolerance
+        # on the box constraints (an active bound is met to that tolerance, not clipped).
+        # The reference allocation's clipping is not the controller's: it only matters
+        # when the QP fails and T_ref,0 is sent instead.
+        tol = self.qp.bound_tol * np.maximum(1.0, hi[:, :, 0])
+        feasible = np.all((cmd >= lo[:, :, 0] - tol) & (cmd <= hi[:, :, 0] + tol), axis=1)
+        failed = np.isnan(cmd[:, 0])
+        cmd[failed] = t_ref[failed, 0]
+        feasible[failed] = feasible0[failed]
         self.last_feasible = feasible
-        return cmd
+        return np.clip(cmd, lo[:, :, 0], hi[:, :, 0])
 
-    def _solve_one(self, i, q, v, tens, q_ref, v_ref, w_mat, damp, affine, t_ref, m, tau):
-        """Solve robot i's QP in deviations from the reference; return u₀ (or None)."""
-        pb = self.problems[i]
-        h, dt = self.horizon, self.dt
-        a, beta, gamma = lag_coefficients(tau, dt)
-        w_rate = pb.w[2]
-        # dynamics values in the COO order of _Problem (per stage, rows q, q̇, T)
-        vals = np.empty((h, NX + 3 * 12 + 3 * 11 + 4 * 2))
+    def _wind_terms(self, x, n, lin_v, plant):
+        """The true non-cable force F_k on the linearisation velocity and its damping D_k."""
+        wind = self._wind_preview(x, n)
+        rel = wind - lin_v
+        speed = np.linalg.norm(rel, axis=2, keepdims=True)
+        kd = plant.drag_gain[:, :, None]
+        # the true plant's force: drag on the relative airspeed, the extra force and
+        # the viscous damping −c·v (the same law as oracle's and the env's)
+        force = kd * speed * rel + plant.extra_force[:, None, :]
+        force = force - plant.damping[:, :, None] * lin_v
+        eye = np.eye(3)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            outer = np.where(
+                speed[..., None] > 0,
+                rel[..., :, None] * rel[..., None, :] / speed[..., None],
+                0.0,
+            )
+        damp = -kd[..., None] * (speed[..., None] * eye + outer)
+        damp -= plant.damping[:, :, None, None] * eye
+        return force, damp
+
+    def _stages(self, q, v, tens, q_ref, v_ref, w_mat, damp, affine, t_ref, mass):
+        """A_k, B_k, c_k and x_0 of the prediction in deviations from the reference.
+
+        Deviations δx = x − (q_d, q̇_d, T_ref), δu = u − T_ref keep every variable small
+        (mm, mm/s, N). The affine term of stage k is the model's step from the reference
+        minus the next reference point (zero for a dynamically consistent reference).
+        """
+        n, h = len(q), self.horizon
+        a_mat = np.zeros((n, h, NX, NX))
+        b_mat = np.zeros((n, h, NX, NU))
+        c = np.zeros((n, h, NX))
+        if damp is None:
+            damp = np.zeros((n, h, 3, 3))
+        _stage_kernel(
+            w_mat, damp, t_ref, affine, q_ref, v_ref, mass, self._lag, self.dt, a_mat, b_mat, c
+        )
+        x0 = np.concatenate(
+            [MM * (q - q_ref[:, 0]), MM * (v - v_ref[:, 0]), tens - t_ref[:, 0]], axis=1
+        )
+        return a_mat, b_mat, c, x0
+
+
+@njit(cache=True)
+def _stage_kernel(w_mat, damp, t_ref, affine, q_ref, v_ref, mass, lag, dt, a_mat, b_mat, c):
+    """A_k, B_k and c_k of every robot and stage, in place (see ``MPC._stages``).
+
+    Rows q (mm), q̇ (mm/s), T (N); with h = dt²/2m:
+    A = [[I, dt I + h D, MM h γ W], [0, I + (dt/m) D, MM (dt/m) β W], [0, 0, a I]],
+    B = [[MM h (1 − γ) W], [MM (dt/m)(1 − β) W], [(1 − a) I]], and c the model's step
+    from the reference (acceleration (W T_ref + D q̇_d)/m + affine) minus the next
+    reference point.
+    """
+    n, h = w_mat.shape[0], w_mat.shape[1]
+    for i in range(n):
+        m = mass[i]
+        a, beta, gamma = lag[i, 0], lag[i, 1], lag[i, 2]
         half = 0.5 * dt * dt / m
-        mv = np.eye(3)[None] + dt * damp / m  # ∂q̇⁺/∂q̇
-        mq = dt * np.eye(3)[None] + half * damp  # ∂q⁺/∂q̇
-        # q and q̇ rows in mm and mm/s: the tension columns scale by MM
-        wq_t, wq_u = -MM * half * gamma * w_mat, -MM * half * (1 - gamma) * w_mat
-        wv_t, wv_u = -MM * (dt / m) * beta * w_mat, -MM * (dt / m) * (1 - beta) * w_mat
-        vals[:, :NX] = 1.0
-        col = NX
-        for r in range(3):
-            vals[:, col] = -1.0
-            vals[:, col + 1 : col + 4] = -mq[:, r]
-            vals[:, col + 4 : col + 8] = wq_t[:, r]
-            vals[:, col + 8 : col + 12] = wq_u[:, r]
-            col += 12
-        for r in range(3):
-            vals[:, col : col + 3] = -mv[:, r]
-            vals[:, col + 3 : col + 7] = wv_t[:, r]
-            vals[:, col + 7 : col + 11] = wv_u[:, r]
-            col += 11
-        for _ in range(4):
-            vals[:, col] = -a
-            vals[:, col + 1] = -(1 - a)
-            col += 2
-        ax = np.concatenate([np.ones(NX), vals.reshape(-1), np.ones(NU * h)])
-        # Deviations δx = x − (q_d, q̇_d, T_ref), δu = u − T_ref keep every variable small,
-        # so OSQP's relative tolerance bounds the model error in µm, not in mm. The
-        # affine term of stage k is the model's step from the reference minus the next
-        # reference point (zero for a dynamically consistent reference).
-        acc = np.einsum("kij,kj->ki", w_mat, t_ref) / m + affine
-        acc += np.einsum("kij,kj->ki", damp, v_ref[:h]) / m
-        c = np.zeros((h, NX))
-        c[:, 0:3] = MM * (q_ref[:h] + dt * v_ref[:h] + 0.5 * dt * dt * acc - q_ref[1:])
-        c[:, 3:6] = MM * (v_ref[:h] + dt * acc - v_ref[1:])
-        c[:-1, 6:10] = t_ref[:-1] - t_ref[1:]
-        x0 = np.concatenate([MM * (q - q_ref[0]), MM * (v - v_ref[0]), tens - t_ref[0]])
-        pb.l[:NX] = pb.u[:NX] = x0
-        pb.l[NX : pb.box0] = pb.u[NX : pb.box0] = c.reshape(-1)
-        pb.l[pb.box0 :] = (pb.tmin - t_ref).reshape(-1)
-        pb.u[pb.box0 :] = (pb.tmax - t_ref).reshape(-1)
-        # cost vector: only the command-rate term has a linear part in deviations
-        p = np.zeros(pb.nz)
-        us = p[pb.nx_all :].reshape(h, NU)
-        us[0] += 2 * w_rate * (t_ref[0] - self.prev_cmd[i])
-        step = t_ref[1:] - t_ref[:-1]
-        us[1:] += 2 * w_rate * step
-        us[:-1] -= 2 * w_rate * step
-        z = pb.solve(ax, p)
-        return None if z is None else t_ref[0] + z[pb.nx_all : pb.nx_all + NU]
+        for k in range(h):
+            for r in range(3):
+                a_mat[i, k, r, r] = 1.0
+                acc = affine[i, k, r]
+                for j in range(3):
+                    d = damp[i, k, r, j]
+                    a_mat[i, k, r, 3 + j] = half * d + (dt if r == j else 0.0)
+                    a_mat[i, k, 3 + r, 3 + j] = dt * d / m + (1.0 if r == j else 0.0)
+                    acc += d * v_ref[i, k, j] / m
+                for j in range(4):
+                    wq, wv = MM * half * w_mat[i, k, r, j], MM * dt / m * w_mat[i, k, r, j]
+                    a_mat[i, k, r, 6 + j] = gamma * wq
+                    a_mat[i, k, 3 + r, 6 + j] = beta * wv
+                    b_mat[i, k, r, j] = (1.0 - gamma) * wq
+                    b_mat[i, k, 3 + r, j] = (1.0 - beta) * wv
+                    acc += w_mat[i, k, r, j] * t_ref[i, k, j] / m
+                qr, vr = q_ref[i, k, r], v_ref[i, k, r]
+                c[i, k, r] = MM * (qr + dt * vr + 0.5 * dt * dt * acc - q_ref[i, k + 1, r])
+                c[i, k, 3 + r] = MM * (vr + dt * acc - v_ref[i, k + 1, r])
+            for j in range(4):
+                a_mat[i, k, 6 + j, 6 + j] = a
+                b_mat[i, k, 6 + j, j] = 1.0 - a
+                if k < h - 1:
+                    c[i, k, 6 + j] = t_ref[i, k, j] - t_ref[i, k + 1, j]
