@@ -16,6 +16,15 @@ PULLEYS = np.array(
     ]
 )
 
+# Payload positions off the frame's centre, m (no symmetry hides a swapped cable there).
+OFF_CENTRE = [
+    [4.0, 3.0, 2.0],
+    [16.0, 9.0, 7.5],
+    [2.0, 10.0, 4.0],
+    [12.0, 1.5, 8.0],
+    [7.0, 8.0, 6.0],
+]
+
 
 def gust(t: np.ndarray, t1: float, period: float, amplitude: float) -> np.ndarray:
     """Eq. 2: (V_gmax / 2)(1 − cos(2π (t − t1) / T_g)) on [t1, t1 + T_g]."""

@@ -9,7 +9,7 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
-from formulas import PULLEYS, gust, ramp
+from formulas import OFF_CENTRE, PULLEYS, gust, ramp
 from scipy.integrate import solve_ivp
 
 import cable_env  # noqa: F401  (registers CableRobot-v0)
@@ -19,13 +19,6 @@ from cable_env.sim.allocation import static_tensions
 from cable_env.sim.params import PlantParams
 
 P = PlantParams()
-OFF_CENTRE = [
-    [4.0, 3.0, 2.0],
-    [16.0, 9.0, 7.5],
-    [2.0, 10.0, 4.0],
-    [12.0, 1.5, 8.0],
-    [7.0, 8.0, 6.0],
-]
 
 
 # ------------------------------------------------------ physics through a gust and ramp

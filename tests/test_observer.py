@@ -7,20 +7,13 @@ import math
 
 import numpy as np
 import pytest
-from formulas import PULLEYS, hand_cable_force
+from formulas import OFF_CENTRE, PULLEYS, hand_cable_force
 
 import cable_env  # noqa: F401  (registers CableRobot-v0)
 from baselines.observer import DisturbanceObserver
 from cable_env.sim.params import PlantParams
 
 P = PlantParams()
-OFF_CENTRE = [
-    [4.0, 3.0, 2.0],
-    [16.0, 9.0, 7.5],
-    [2.0, 10.0, 4.0],
-    [12.0, 1.5, 8.0],
-    [7.0, 8.0, 6.0],
-]
 
 
 # ----------------------------------------------------------- the observer's start
