@@ -13,6 +13,7 @@ a native ``vector_entry_point``::
 
 from gymnasium.envs.registration import register, registry
 
+from cable_env.ladders import Ladder, get_ladder, ladder_names, load_ladder
 from cable_env.scenarios import (
     DEFAULT_SCENARIO,
     RandomGustScenarios,
@@ -58,6 +59,7 @@ __all__ = [
     "RESIDUAL_ENV_ID",
     "TRAJECTORIES",
     "Allocation",
+    "Ladder",
     "PlantParams",
     "RandomGustScenarios",
     "Scenario",
@@ -67,7 +69,10 @@ __all__ = [
     "WindSpec",
     "decode_observation",
     "distribute_tensions",
+    "get_ladder",
     "get_scenario",
+    "ladder_names",
+    "load_ladder",
     "load_scenario",
     "make_trajectory",
     "register_scenario",

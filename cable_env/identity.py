@@ -11,7 +11,9 @@ The serialisation is JSON with sorted keys: each dataclass as its class name and
 fields, tuples and arrays as lists, floats exactly (Python's shortest repr round-trips).
 An absent optional part (a field that is None or an empty tuple, such as a wind
 component a scenario does not use) is left out, so adding a new optional component to
-the code keeps every existing scenario's hash; any set value, defaults included, counts.
+the code keeps every existing scenario's hash; any set value, defaults included, counts,
+except for a field added later that marks itself ``identity_omit_default`` in its
+metadata (the sensor delay): at its default it is left out too, for the same reason.
 A hash carries the version of this format (``v2-`` + 16 hex digits), so a results file
 scored with an earlier kind of hash is told apart (:func:`is_current_hash`).
 """
@@ -31,7 +33,7 @@ __all__ = ["IDENTITY_VERSION", "canonical_form", "is_current_hash", "scenario_ha
 IDENTITY_VERSION = 2
 _PREFIX = f"v{IDENTITY_VERSION}-"
 # Fields that name or describe a scenario without changing its physics.
-_NOT_PHYSICS = frozenset({"name", "split", "description", "source"})
+_NOT_PHYSICS = frozenset({"name", "split", "description", "source", "ladder"})
 
 
 def _plain(value: Any) -> Any:
@@ -39,8 +41,11 @@ def _plain(value: Any) -> Any:
         out = {"type": type(value).__name__}
         for f in dataclasses.fields(value):
             part = getattr(value, f.name)
-            if f.name not in _NOT_PHYSICS and part is not None and part != ():
-                out[f.name] = _plain(part)
+            if f.name in _NOT_PHYSICS or part is None or part == ():
+                continue
+            if f.metadata.get("identity_omit_default") and part == f.default:
+                continue
+            out[f.name] = _plain(part)
         return out
     if isinstance(value, (tuple, list)):
         return [_plain(v) for v in value]

@@ -22,7 +22,7 @@ Schema (unknown fields are errors naming the field)::
     [wind.eog]                      # start, amplitude, period (IEC extreme operating gust)
     [plant]                         # true plant: any PlantParams field
     [nominal]                       # what controllers are told: PlantParams fields
-    [sensor]                        # position_std, velocity_std, tension_std
+    [sensor]                        # position_std, velocity_std, tension_std, delay_steps
 
 ``[plant]`` changes the simulated robot only; the nominal plant starts from the §1 defaults
 and takes only the ``[nominal]`` overrides, so ``[plant] mass = 6.5`` is a mass the
@@ -32,11 +32,12 @@ always follows the true plant.
 
 from __future__ import annotations
 
+import copy
 import math
 import re
 import tomllib
 import typing
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import MISSING, dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
@@ -64,8 +65,10 @@ __all__ = [
     "load_scenario",
     "register_scenario",
     "resolve_scenario",
+    "scenario_document",
     "scenario_from_dict",
     "scenario_names",
+    "set_level_lookup",
 ]
 
 DEFAULT_SCENARIO = "paper"
@@ -101,6 +104,8 @@ class Scenario:
     nominal: PlantParams = field(default_factory=PlantParams)
     sensor: SensorParams = field(default_factory=SensorParams)
     source: str = field(default="<python>", compare=False)
+    # The ladder this scenario is a level of (cable_env.ladders), None for a standalone one.
+    ladder: str | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         where = self.source
@@ -465,7 +470,7 @@ def _read_params(reader: _Reader | None, cls: type) -> Any:
             continue
         if f.name == "extra_force":
             kwargs[f.name] = reader.vec3(f.name, (0.0, 0.0, 0.0))
-        elif f.name == "substeps":
+        elif f.type == "int":  # substeps, delay_steps
             kwargs[f.name] = reader.integer(f.name)
         else:
             kwargs[f.name] = reader.number(f.name)
@@ -544,8 +549,11 @@ _TOP_FIELDS = (
 )
 
 
-def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Scenario:
-    """Build a :class:`Scenario` from a parsed TOML document (same rules as the files)."""
+def scenario_from_dict(
+    data: Mapping[str, Any], source: str = "<dict>", ladder: str | None = None
+) -> Scenario:
+    """Build a :class:`Scenario` from a parsed TOML document (same rules as the files);
+    ``ladder`` names the ladder it is a level of (:mod:`cable_env.ladders`)."""
     top = _Reader(source, data)
     top.check_keys(_TOP_FIELDS)
     traj_name = top.string("trajectory", "circle")
@@ -575,6 +583,7 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Scena
         nominal=_read_params(top.sub("nominal"), PlantParams),
         sensor=_read_params(top.sub("sensor"), SensorParams),
         source=source,
+        ladder=ladder,
     )
     return scenario
 
@@ -604,6 +613,9 @@ def load_scenario(path: str | Path) -> Scenario:
 
 # --------------------------------------------------------------------------- registry
 _REGISTRY: dict[str, ScenarioLike] = {}
+_DOCUMENTS: dict[str, dict[str, Any]] = {}  # the TOML document of each built-in file
+# Looks up a name NAME@LEVEL (a ladder's level); cable_env.ladders sets it at import.
+_level_lookup: Callable[[str], Scenario] | None = None
 
 
 def _load_builtins() -> None:
@@ -615,20 +627,44 @@ def _load_builtins() -> None:
             data = tomllib.loads(item.read_text(encoding="utf-8"))
             s = scenario_from_dict(data, source=f"cable_env/scenario_files/{item.name}")
             _REGISTRY[s.name] = s
+            _DOCUMENTS[s.name] = data
     gen = RandomGustScenarios()
     _REGISTRY[gen.name] = gen
+
+
+def set_level_lookup(lookup: Callable[[str], Scenario]) -> None:
+    """Resolve names ``NAME@LEVEL`` with ``lookup`` (set by :mod:`cable_env.ladders`)."""
+    global _level_lookup
+    _level_lookup = lookup
+
+
+def scenario_document(name: str) -> dict[str, Any]:
+    """A copy of the TOML document a built-in scenario was read from (a ladder's base)."""
+    _load_builtins()
+    if name not in _DOCUMENTS:
+        get_scenario(name)  # an unknown name: the registry's own error
+        raise ScenarioError(
+            f"scenario {name!r} was not read from a scenario file; a ladder needs a file's base"
+        )
+    return copy.deepcopy(_DOCUMENTS[name])
 
 
 def register_scenario(scenario: ScenarioLike, overwrite: bool = False) -> None:
     """Add a scenario (or generator) to the registry under its name."""
     _load_builtins()
+    if "@" in scenario.name:
+        raise ScenarioError(
+            f"scenario name {scenario.name!r}: '@' is kept for ladder levels (NAME@LEVEL)"
+        )
     if scenario.name in _REGISTRY and not overwrite:
         raise ScenarioError(f"scenario {scenario.name!r} is already registered")
     _REGISTRY[scenario.name] = scenario
+    _DOCUMENTS.pop(scenario.name, None)
 
 
 def scenario_names(split: str | None = None) -> list[str]:
-    """Registered names, optionally of one split, in sorted order."""
+    """Registered names, optionally of one split, in sorted order (ladder levels aside:
+    :func:`cable_env.ladders.ladder_names`)."""
     _load_builtins()
     if split is not None and split not in SPLITS:
         raise ScenarioError(f"unknown split {split!r}; use one of {', '.join(SPLITS)}")
@@ -636,8 +672,10 @@ def scenario_names(split: str | None = None) -> list[str]:
 
 
 def get_scenario(name: str) -> ScenarioLike:
-    """The registered scenario called ``name``."""
+    """The registered scenario called ``name``, or the ladder level ``LADDER@LEVEL``."""
     _load_builtins()
+    if name not in _REGISTRY and "@" in name and _level_lookup is not None:
+        return _level_lookup(name)
     if name not in _REGISTRY:
         raise ScenarioError(
             f"unknown scenario {name!r}; registered: {', '.join(sorted(_REGISTRY))}"

@@ -70,6 +70,7 @@ def encode_scenario(scenario: _Scenario) -> EncodedScenario:
     episode[L.E_POS_STD] = scenario.sensor.position_std
     episode[L.E_VEL_STD] = scenario.sensor.velocity_std
     episode[L.E_TEN_STD] = scenario.sensor.tension_std
+    episode[L.E_DELAY] = scenario.sensor.delay_steps
     kind, traj = scenario.trajectory.encode()
     episode[L.E_TRAJ_KIND] = kind
     episode[L.E_TRAJ :] = traj

@@ -86,7 +86,7 @@ def assign_track(per_seed: Sequence[SeedAudit], initial_offset_m: float) -> str:
     if not per_seed:
         raise ValueError("assign_track: no seeds audited")
     # A non-finite margin (a wind that blew up) counts as infeasible, never as feasible.
-    tracking, reaching, survival = TRACK_NAMES
+    tracking, reaching, survival = TRACK_NAMES[:3]
     if any(not np.all(np.asarray(s.margin_n) >= 0.0) for s in per_seed):
         return survival
     if initial_offset_m > REACH_OFFSET_M:
@@ -132,7 +132,8 @@ def audit_scenario(spec: ScenarioLike, seeds: Sequence[int]) -> ScenarioAudit:
         scenario=spec.name,
         seeds=tuple(int(s) for s in seeds),
         per_seed=tuple(per_seed),
-        track=assign_track(per_seed, offset),
+        # A ladder's level is scored on its ladder (the stress track), whatever its margin.
+        track="stress" if getattr(spec, "ladder", None) else assign_track(per_seed, offset),
         min_margin_n=min(s.min_margin_n for s in per_seed),
         infeasible_fraction=float(np.mean([s.infeasible_fraction for s in per_seed])),
         initial_offset_m=offset,

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Sequence
 from typing import Any
 
 from cable_env.bench.reporting import run_meta, write_atomic
@@ -24,9 +25,13 @@ def check_audit_flags(args: argparse.Namespace) -> None:
         raise ValueError(f"--audit involves no policy and takes no {'/'.join(given)}")
 
 
-def run_audit(args: argparse.Namespace, scenarios: list[Any], seeds: list[int]) -> int:
-    """Audit ``scenarios`` on ``seeds``, print the table and write ``--json`` if asked."""
+def run_audit(
+    args: argparse.Namespace, scenarios: list[Any], seeds: list[int], ladders: Sequence[Any] = ()
+) -> int:
+    """Audit ``scenarios`` on ``seeds``, print the table (and each ladder's feasibility
+    limit) and write ``--json`` if asked."""
     from cable_env.bench.audit import audit_scenario, format_audit_table
+    from cable_env.bench.stress import feasibility
 
     t0 = time.perf_counter()
     audits = [audit_scenario(spec, seeds) for spec in scenarios]
@@ -35,16 +40,20 @@ def run_audit(args: argparse.Namespace, scenarios: list[Any], seeds: list[int]) 
         f"{' '.join(map(str, seeds))}, {time.perf_counter() - t0:.1f} s"
     )
     print(format_audit_table(audits))
+    entries = {
+        a.scenario: {"track": a.track, "initial_offset_m": a.initial_offset_m, "audit": a.to_json()}
+        for a in audits
+    }
+    limits = {}
+    for lad in ladders:
+        limit, index = feasibility(lad, entries)
+        limits[lad.name] = {**lad.to_json(), "feasibility_limit": limit, "feasibility_index": index}
+        shown = "no level is feasible" if limit is None else f"{limit:g}"
+        print(f"ladder {lad.name} ({lad.field}): feasibility limit {shown}")
     if args.json:
         result = {
-            "scenarios": {
-                a.scenario: {
-                    "track": a.track,
-                    "initial_offset_m": a.initial_offset_m,
-                    "audit": a.to_json(),
-                }
-                for a in audits
-            },
+            "scenarios": entries,
+            **({"ladders": limits} if limits else {}),
             "meta": run_meta(seeds, {s.name: scenario_hash(s) for s in scenarios}),
         }
         write_atomic(args.json, json.dumps(result, indent=2) + "\n")

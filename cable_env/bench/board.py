@@ -13,6 +13,7 @@ import argparse
 import dataclasses
 import json
 import time
+from collections.abc import Sequence
 from typing import Any
 
 from cable_env.bench import running
@@ -103,8 +104,10 @@ def leaderboard(
     names: list[str],
     scenarios: list[Any],
     seeds: list[int],
+    ladders: Sequence[Any] = (),
 ) -> int:
-    """``--leaderboard``: every chosen policy on ``scenarios`` × ``seeds``, files in --out."""
+    """``--leaderboard``: every chosen policy on ``scenarios`` × ``seeds``, files in --out
+    (``ladders``: the ladders whose levels are among ``scenarios``)."""
     learned = learned_names()  # built from --model: on the leaderboard only when given one
     entries = [n for n in names if n not in learned or args.model]
     if args.policies:
@@ -135,6 +138,7 @@ def leaderboard(
             results[name] = running.evaluate_policy(
                 name, scenarios, seeds, make_policy, model, args.preset,
                 None if args.ray else bar, audits, None if ray_parts is None else ray_parts[name],
+                ladders=ladders,
             )  # fmt: skip
     meta = run_meta(seeds, {s.name: scenario_hash(s) for s in scenarios})
     meta["episodes_per_policy"] = len(scenarios) * len(seeds)

@@ -23,12 +23,25 @@ from cable_env.bench.commandline import OneLineParser, error_message
 from cable_env.bench.evaluation import DEFAULT_SEEDS, rollout
 from cable_env.bench.files import check_output_dir, check_output_file
 from cable_env.bench.memory import memory_available as _memory_available
-from cable_env.bench.reporting import format_table, plot_scenario, run_meta, write_atomic
+from cable_env.bench.reporting import (
+    format_ladders,
+    format_table,
+    plot_scenario,
+    run_meta,
+    write_atomic,
+)
 from cable_env.bench.running import PolicyFactory, audits, evaluate_policy, probe_policy, progress
+from cable_env.bench.stress import LadderInfo
 from cable_env.identity import scenario_hash
+from cable_env.ladders import (
+    Ladder,
+    get_ladder,
+    ladder_names,
+    load_ladder,
+    read_scenario_file,
+)
 from cable_env.scenarios import (
     DEFAULT_SCENARIO,
-    load_scenario,
     resolve_scenario,
     scenario_names,
 )
@@ -65,7 +78,23 @@ def build_parser(description: str) -> argparse.ArgumentParser:
     p.add_argument(
         "--scenario-file", nargs="+", action="extend", metavar="PATH", help="scenario TOML files"
     )
-    p.add_argument("--split", choices=["train", "test"], help="every scenario of a split")
+    p.add_argument(
+        "--ladder",
+        nargs="+",
+        action="extend",
+        metavar="NAME",
+        help="built-in ladders (every level)",
+    )
+    p.add_argument(
+        "--ladder-file",
+        nargs="+",
+        action="extend",
+        metavar="PATH",
+        help="ladder files: a scenario file with a [ladder] table",
+    )
+    p.add_argument(
+        "--split", choices=["train", "test"], help="every scenario and ladder of a split"
+    )
     p.add_argument(
         "--seeds",
         nargs="+",
@@ -115,25 +144,49 @@ def build_parser(description: str) -> argparse.ArgumentParser:
     return p
 
 
-def _scenarios(args: argparse.Namespace, default_split: str | None) -> list:
-    """The scenarios asked for: names are looked up, ``--scenario-file`` paths are read.
+def _scenarios(args: argparse.Namespace, default_split: str | None) -> tuple[list, list]:
+    """The scenarios asked for, ladder levels included, and the ladders.
+
+    Names are looked up; ``--scenario-file`` and ``--ladder-file`` paths are read (a
+    scenario file with a ``[ladder]`` table is a ladder). A split is its scenarios and
+    its ladders.
 
     Raises:
-        ValueError: ``--split`` given with scenarios, an unknown name, a bad file, or two
-            scenarios of the same name (their results would overwrite each other).
+        ValueError: ``--split`` given with scenarios or ladders, an unknown name, a bad
+            file, or two scenarios or ladders of the same name (their results would
+            overwrite each other).
     """
     names = list(args.scenario or [])
     paths = list(args.scenario_file or [])
-    if args.split and (names or paths):
-        raise ValueError("give --split or --scenario/--scenario-file, not both")
-    if args.split or (not names and not paths and default_split):
-        names = scenario_names(args.split or default_split)
-    if not names and not paths:
+    ladder_given = list(getattr(args, "ladder", None) or [])
+    ladder_paths = list(getattr(args, "ladder_file", None) or [])
+    if args.split and (names or paths or ladder_given or ladder_paths):
+        raise ValueError(
+            "give --split or --scenario/--scenario-file/--ladder/--ladder-file, not both"
+        )
+    nothing = not (names or paths or ladder_given or ladder_paths)
+    split = args.split or (default_split if nothing else None)
+    if split:
+        names, ladder_given = scenario_names(split), ladder_names(split)
+    elif nothing:
         names = [DEFAULT_SCENARIO]
     # Every --scenario-file is a file, whatever its suffix (--scenario takes names, and
     # .toml paths as it always has).
     chosen = [(resolve_scenario(n), f"--scenario {n}") for n in names]
-    chosen += [(load_scenario(path), str(path)) for path in paths]
+    ladders: list[tuple[Ladder, str]] = [(get_ladder(n), f"--ladder {n}") for n in ladder_given]
+    for path in paths:
+        spec = read_scenario_file(path)
+        (ladders if isinstance(spec, Ladder) else chosen).append((spec, str(path)))
+    ladders += [(load_ladder(path), str(path)) for path in ladder_paths]
+    seen: dict[str, str] = {}
+    for lad, where in ladders:
+        if lad.name in seen:
+            raise ValueError(
+                f"ladder name {lad.name!r} is given twice ({seen[lad.name]} and {where}); "
+                "results are keyed by name, so every ladder needs its own"
+            )
+        seen[lad.name] = where
+    chosen += [(level, where) for lad, where in ladders for level in lad.scenarios]
     origin: dict[str, str] = {}
     for spec, where in chosen:
         if spec.name in origin:
@@ -142,7 +195,7 @@ def _scenarios(args: argparse.Namespace, default_split: str | None) -> list:
                 "results are keyed by name, so every scenario needs its own"
             )
         origin[spec.name] = where
-    return [spec for spec, _ in chosen]
+    return [spec for spec, _ in chosen], [LadderInfo.of(lad) for lad, _ in ladders]
 
 
 def _seeds(args: argparse.Namespace) -> list[int]:
@@ -260,7 +313,8 @@ def run_evaluate(
             seeds = _seeds(args)
             if args.json is not None:
                 check_output_file(args.json)
-            return audit_command.run_audit(args, _scenarios(args, default_split=None), seeds)
+            scenarios, ladders = _scenarios(args, default_split=None)
+            return audit_command.run_audit(args, scenarios, seeds, ladders)
         _check_flags(args)
         if args.leaderboard:
             args.out = DEFAULT_OUT if args.out is None else args.out
@@ -268,13 +322,13 @@ def run_evaluate(
             args.policy = DEFAULT_POLICY
         if args.merge is not None:  # the entry brings its scenarios, seeds and preset
             _check_outputs(args)
-            return _run(args, make_policy, _names(policy_names), [], [])
+            return _run(args, make_policy, _names(policy_names), [], [], [])
         args.preset = DEFAULT_PRESET if args.preset is None else args.preset
         seeds = _seeds(args)
         _check_outputs(args)
-        scenarios = _scenarios(args, default_split="test" if args.leaderboard else None)
+        scenarios, ladders = _scenarios(args, default_split="test" if args.leaderboard else None)
         _check_memory(scenarios, seeds, figures=args.plot is not None)
-        return _run(args, make_policy, _names(policy_names), scenarios, seeds)
+        return _run(args, make_policy, _names(policy_names), scenarios, seeds, ladders)
     except KeyboardInterrupt:
         print("interrupted: files written before stay as they were", file=sys.stderr)
         return 130
@@ -296,14 +350,16 @@ def _run(
     names: list[str],
     scenarios: list[Any],
     seeds: list[int],
+    ladders: list[LadderInfo],
 ) -> int:
-    """Dispatch a checked command; ``scenarios`` and ``seeds`` are parsed already."""
+    """Dispatch a checked command; ``scenarios`` (ladder levels included), ``seeds`` and
+    ``ladders`` are parsed already."""
     from cable_env.bench import board
 
     if args.merge is not None:
         return board.merge(args, make_policy, names)
     if args.leaderboard:
-        return board.leaderboard(args, make_policy, names, scenarios, seeds)
+        return board.leaderboard(args, make_policy, names, scenarios, seeds, ladders)
     if args.policy not in names and not policies.is_user_policy(args.policy):
         raise ValueError(f"unknown policy {args.policy!r}; available: {', '.join(names)}")
     if policies.is_user_policy(args.policy):
@@ -312,8 +368,9 @@ def _run(
     shared = audits(scenarios, seeds)
     with progress(len(scenarios), args.policy) as bar:
         result = evaluate_policy(
-            args.policy, scenarios, seeds, make_policy, args.model, args.preset, bar, shared
-        )
+            args.policy, scenarios, seeds, make_policy, args.model, args.preset, bar, shared,
+            ladders=ladders,
+        )  # fmt: skip
     meta = run_meta(seeds, {s.name: scenario_hash(s) for s in scenarios})
     meta["preset"] = args.preset
     meta["wall_time_s"] = round(time.perf_counter() - t0, 1)
@@ -323,6 +380,8 @@ def _run(
         f"{result.episodes} episodes, {time.perf_counter() - t0:.1f} s"
     )
     print(format_table(result))
+    if ladders:
+        print(format_ladders(result))
     if args.json:
         write_atomic(args.json, json.dumps(result.to_json(), indent=2) + "\n")
         print(f"wrote {args.json}")

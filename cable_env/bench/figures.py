@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from cable_env.bench import files
+from cable_env.bench.stress import RMSE_LIMIT_M
 
 __all__ = ["plot_pareto", "plot_scenario"]
 
@@ -158,3 +159,63 @@ def plot_pareto(path: str | Path, tracking: Mapping[str, Mapping[str, Any]]) -> 
     )
     ax.grid(True, which="both", lw=0.3)
     return files.save_via(path, lambda tmp: fig.savefig(tmp, dpi=110))
+
+
+def plot_fragility(
+    path: str | Path,
+    ladders: Mapping[str, Mapping[str, Any]],
+    policies: Mapping[str, Mapping[str, Any]],
+) -> Path | None:
+    """Fragility curves: per ladder, RMSE (log axis) and failure rate against the level.
+
+    Args:
+        path: the PNG to write.
+        ladders: ``{ladder: {"field", "levels", "feasibility_limit"}}`` (``leaderboard.json``).
+        policies: ``{policy: {"privileged", "ladders": {ladder: {"rmse_m",
+            "failure_rate", "tolerance"}}}}``, the stress track of each policy.
+
+    Returns:
+        The file written, or None without ladders.
+    """
+    if not ladders:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.figure import Figure
+
+    n = len(ladders)
+    fig = Figure(figsize=(3.6 * n, 6.2), layout="constrained")
+    axes = fig.subplots(2, n, sharex="col", squeeze=False)
+    styles = ["-", "--", "-.", ":"]
+    for col, (name, lad) in enumerate(ladders.items()):
+        top, bottom = axes[0, col], axes[1, col]
+        levels = lad["levels"]
+        for i, (policy, entry) in enumerate(policies.items()):
+            curve = entry["ladders"].get(name)
+            if curve is None:
+                continue
+            style = dict(ls=styles[(i // 10) % len(styles)], lw=1.2, marker=".", ms=4)
+            label = f"{policy}{' †' if entry.get('privileged') else ''}"
+            top.plot(levels, [1000 * r for r in curve["rmse_m"]], label=label, **style)
+            bottom.plot(levels, curve["failure_rate"], **style)
+        top.axhline(1000 * RMSE_LIMIT_M, color="0.5", lw=0.8, ls=":")
+        limit = lad.get("feasibility_limit")
+        for ax in (top, bottom):
+            if limit is not None:
+                ax.axvline(limit, color="k", lw=1.0, ls="--")
+            ax.grid(True, which="both", lw=0.3)
+        top.set_yscale("log")
+        top.set_title(f"{name}\n(feasible up to {'none' if limit is None else f'{limit:g}'})",
+                      fontsize=9)  # fmt: skip
+        top.set_ylabel("RMSE [mm]" if col == 0 else "")
+        bottom.set_ylabel("failure rate" if col == 0 else "")
+        bottom.set_ylim(-0.05, 1.05)
+        bottom.set_xlabel(lad["field"], fontsize=8)
+    axes[0, 0].legend(fontsize=6, ncol=2, loc="upper left")
+    fig.suptitle(
+        "stress ladders: fragility curves (dashed: the audit's feasibility limit; dotted: "
+        "the 1 cm tolerance)",
+        fontsize=10,
+    )
+    return files.save_via(path, lambda tmp: fig.savefig(tmp, dpi=90))

@@ -10,7 +10,9 @@ Their JSON is the layout of ``evaluate.py --json`` (``docs/design.md`` §9)::
     {"policy", "scenarios": {name: {track, audit, episodes, seeds, scenario_hash}},
      "per_scenario": {name: {metric: {mean, std, ci95}}},
      "per_seed": {name: {metric: [value per seed]}}, "overall": {metric: {...}},
-     "privileged", "provenance" (a user's policy only), "episodes", "meta" (if any)}
+     "privileged", "provenance" (a user's policy only),
+     "ladders": {name: {field, levels, scenarios, feasibility_limit, tolerance, …}} (if any),
+     "episodes", "meta" (if any)}
 
 and the leaderboard keeps the same pieces per policy (:mod:`cable_env.bench.reporting`).
 """
@@ -22,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from cable_env.bench.metrics import aggregate
+from cable_env.bench.stress import LadderInfo, ladder_report
 
 __all__ = ["PolicyResult", "ScenarioResult", "episode_label"]
 
@@ -119,6 +122,7 @@ class PolicyResult:
     privileged: bool = False
     provenance: Any = None  # where a user's controller came from
     meta: Mapping[str, Any] | None = field(default=None, compare=False)  # run provenance
+    ladders: tuple[LadderInfo, ...] = ()  # the ladders whose levels are among the scenarios
 
     @classmethod
     def combine(
@@ -178,6 +182,11 @@ class PolicyResult:
         }
         if self.provenance is not None:
             out["provenance"] = self.provenance
+        if self.ladders:
+            scenarios, per_seed = out["scenarios"], out["per_seed"]
+            out["ladders"] = {
+                lad.name: ladder_report(lad, per_seed, scenarios) for lad in self.ladders
+            }
         out["episodes"] = self.episodes
         if self.meta is not None:
             out["meta"] = dict(self.meta)
@@ -198,4 +207,8 @@ class PolicyResult:
             privileged=bool(doc.get("privileged", False)),
             provenance=doc.get("provenance"),
             meta=doc.get("meta"),
+            ladders=tuple(
+                LadderInfo.from_json(name, entry)
+                for name, entry in (doc.get("ladders") or {}).items()
+            ),
         )

@@ -21,12 +21,13 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from cable_env.bench import files, metrics, scoring
-from cable_env.bench.figures import plot_pareto, plot_scenario
+from cable_env.bench import files, metrics, scoring, stress
+from cable_env.bench.figures import plot_fragility, plot_pareto, plot_scenario
 from cable_env.bench.provenance import git_sha
 from cable_env.bench.records import PolicyResult
 
 __all__ = [
+    "format_ladders",
     "format_table",
     "leaderboard_doc",
     "plot_pareto",
@@ -98,6 +99,28 @@ def format_table(result: PolicyResult) -> str:
     return _aligned(headers, rows)
 
 
+def format_ladders(result: PolicyResult) -> str:
+    """Plain-text summary of one policy's ladders: per ladder its feasibility limit and
+    the policy's tolerance, then RMSE and failure rate per level."""
+    doc = result.to_json()
+    lines = []
+    for name, lad in doc["ladders"].items():
+        limit, tol = lad["feasibility_limit"], lad["tolerance"]
+        n = len(lad["levels"])
+        shown_tol = "none" if tol is None else f"{tol:g} ({lad['tolerance_index'] + 1} of {n})"
+        lines.append(
+            f"ladder {name} ({lad['field']}): feasibility limit "
+            f"{'none' if limit is None else format(limit, 'g')}, tolerance {shown_tol}"
+        )
+        lines.append(
+            "  " + "  ".join(
+                f"{lv:g}: {1000 * r:.1f} mm{f' ({f:.0%} fail)' if f > 0 else ''}"
+                for lv, r, f in zip(lad["levels"], lad["rmse_m"], lad["failure_rate"], strict=True)
+            )
+        )  # fmt: skip
+    return "\n".join(lines)
+
+
 # ------------------------------------------------------------------ leaderboard
 def leaderboard_doc(
     results: Mapping[str, PolicyResult], meta: Mapping[str, Any], seed: int = 0
@@ -139,7 +162,16 @@ def leaderboard_doc(
         privileged,
         seed=seed,
         seeds={p: {s.name: list(s.seeds) for s in r.scenarios} for p, r in results.items()},
+        ladders=first.ladders,
     )
+    ladders = {}
+    for lad in first.ladders:
+        limit, index = stress.feasibility(lad, scenarios)
+        ladders[lad.name] = {
+            **lad.to_json(),
+            "feasibility_limit": limit,
+            "feasibility_index": index,
+        }
     policies = {}
     for p, res in results.items():
         policies[p] = {
@@ -158,13 +190,22 @@ def leaderboard_doc(
         "baseline": scoring.BASELINE,
         "bootstrap": {"resamples": scoring.RESAMPLES, "level": scoring.LEVEL, "seed": seed},
     }
-    return {"meta": doc_meta, "scenarios": scenarios, "policies": policies, "ranking": ranking}
+    return {
+        "meta": doc_meta,
+        "scenarios": scenarios,
+        "ladders": ladders,
+        "policies": policies,
+        "ranking": ranking,
+    }
 
 
 def results_from_leaderboard(doc: Mapping[str, Any]) -> dict[str, PolicyResult]:
     """The per-policy results a ``leaderboard.json`` was made from (to extend or merge it)."""
+    ladders = doc.get("ladders") or {}
     return {
-        p: PolicyResult.from_json({**entry, "policy": p, "scenarios": doc["scenarios"]})
+        p: PolicyResult.from_json(
+            {**entry, "policy": p, "scenarios": doc["scenarios"], "ladders": ladders}
+        )
         for p, entry in doc["policies"].items()
     }
 
@@ -186,6 +227,8 @@ def _num(x: float | None, fmt: str, scale: float = 1.0) -> str:
 def _with_ci(x: float | None, ci: Sequence[float] | None, fmt: str, scale: float = 1.0) -> str:
     if x is None:
         return "—"
+    if ci is None:  # a headline without an interval (the stress track's)
+        return _num(x, fmt, scale)
     return f"{_num(x, fmt, scale)} ({_num(ci[0], fmt, scale)}–{_num(ci[1], fmt, scale)})"
 
 
@@ -237,12 +280,53 @@ def _audit_section(doc: Mapping[str, Any]) -> str:
     return out
 
 
+def _ladder_section(doc: Mapping[str, Any]) -> str:
+    """Per ladder: its feasibility limit, then each policy's tolerance and RMSE per level."""
+    ladders = doc.get("ladders") or {}
+    if not ladders:
+        return ""
+    order = doc["ranking"]["stress"]
+    out = "\n## Stress ladders: RMSE [mm] per level (mean over seeds; ✗: some episode failed)\n"
+    for name, lad in ladders.items():
+        limit = lad["feasibility_limit"]
+        tols = [doc["policies"][p]["tracks"]["stress"]["ladders"][name]["tolerance_index"]
+                for p in order if not doc["policies"][p]["privileged"]]  # fmt: skip
+        shown = sorted({-1 if t is None else t for t in tols})
+        levels = lad["levels"]
+        span = ", ".join("none" if t < 0 else f"{levels[t]:g}" for t in (shown[0], shown[-1]))
+        bound = f"tolerances (not privileged) from {span.replace(', ', ' to ')}"
+        limit_index = lad["feasibility_index"]
+        if limit_index is not None and limit_index < len(levels) - 1 and shown[-1] <= limit_index:
+            bound += "; bound by physics: no policy is tolerated past the feasibility limit"
+        elif len(shown) == 1:
+            bound += "; every policy alike"
+        out += (
+            f"\n### {name}: `{lad['field']}` from {lad['levels'][0]:g} to {lad['levels'][-1]:g}\n\n"
+            f"Feasibility limit (audit): {'none' if limit is None else format(limit, 'g')}; "
+            f"{bound}.\n\n"
+        )
+        out += "| policy | tolerance | " + " | ".join(f"{v:g}" for v in lad["levels"]) + " |\n"
+        out += "|---|---:|" + "---:|" * len(lad["levels"]) + "\n"
+        for p in order:
+            entry = doc["policies"][p]["tracks"]["stress"]["ladders"][name]
+            tol = "none" if entry["tolerance"] is None else f"{entry['tolerance']:g}"
+            cells = [
+                f"{1000 * r:.1f}{' ✗' if f > 0 else ''}"
+                for r, f in zip(entry["rmse_m"], entry["failure_rate"], strict=True)
+            ]
+            marker = " †" if doc["policies"][p]["privileged"] else ""
+            out += f"| {p}{marker} | {tol} | " + " | ".join(cells) + " |\n"
+    return out
+
+
 def _metric_section(doc: Mapping[str, Any], metric: metrics.Metric) -> str:
     order = doc["ranking"][scoring.TRACK_NAMES[0]]
     out = f"\n## {metric.header(long=True)} per scenario (mean over seeds)\n\n"
     out += "| scenario | track | " + " | ".join(order) + " |\n"
     out += "|---|---|" + "---:|" * len(order) + "\n"
     for name, e in doc["scenarios"].items():
+        if e["track"] == "stress":  # the ladder levels: in their own section
+            continue
         cells = " | ".join(
             format(metric.scale * doc["policies"][p]["per_scenario"][name][metric.key]["mean"],
                    metric.fmt)
@@ -259,6 +343,7 @@ def _markdown(doc: Mapping[str, Any]) -> str:
             "\n† privileged: reads the true wind force (or the true plant), an upper bound "
             "rather than a controller.\n"
         )
+    out.append(_ladder_section(doc))
     out.append(_audit_section(doc))
     out += [_metric_section(doc, m) for m in shown("markdown")]
     return "".join(out)
@@ -308,7 +393,8 @@ def write_leaderboard(
     *,
     doc: Mapping[str, Any] | None = None,
 ) -> list[Path]:
-    """Write leaderboard.md, .csv, .json and pareto.png into ``out_dir``; returns the paths.
+    """Write leaderboard.md, .csv, .json, pareto.png and fragility.png (with ladders) into
+    ``out_dir``; returns the paths.
 
     The three text files are views of one :func:`leaderboard_doc` (``doc``, if already
     made from ``results`` and ``meta``) and are replaced together; the figure is
@@ -323,6 +409,14 @@ def write_leaderboard(
             for p, e in doc["policies"].items()
         },
     )
+    fragility = plot_fragility(
+        out_dir / "fragility.png",
+        doc.get("ladders") or {},
+        {
+            p: {**e["tracks"]["stress"], "privileged": e["privileged"]}
+            for p, e in doc["policies"].items()
+        },
+    )
     texts = {
         out_dir / "leaderboard.md": _markdown(doc),
         out_dir / "leaderboard.csv": _csv(doc),
@@ -330,4 +424,4 @@ def write_leaderboard(
     }
     # The three views of one result change together (a Ctrl-C cannot split them).
     files.write_together(texts)
-    return [*texts, *([pareto] if pareto is not None else [])]
+    return [*texts, *(f for f in (pareto, fragility) if f is not None)]

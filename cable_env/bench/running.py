@@ -8,6 +8,7 @@ the audits of the scenarios are computed once and shared by every policy.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -75,9 +76,12 @@ def audits(scenarios: Sequence[Any], seeds: Sequence[int]) -> dict[str, Any]:
 
 
 def evaluate_policy(
-    name, scenarios, seeds, make_policy, model, preset, bar=None, audits=None, parts=None
-):
-    """One policy on every scenario: the :class:`PolicyResult` with its name and provenance.
+    name, scenarios, seeds, make_policy, model, preset, bar=None, audits=None, parts=None,
+    ladders=(),
+):  # fmt: skip
+    """One policy on every scenario: the :class:`PolicyResult` with its name and provenance
+    (and ``ladders``, the :class:`~cable_env.bench.stress.LadderInfo` of the levels among
+    ``scenarios``).
 
     ``parts`` maps scenario names to :func:`evaluate` results computed elsewhere (the
     Ray workers of ``--ray``); they are combined exactly as the ones computed here.
@@ -104,4 +108,5 @@ def evaluate_policy(
         done.extend(part.scenarios)
         if bar is not None:
             bar.update(1)
-    return PolicyResult.combine(done, policy=name, privileged=privileged, provenance=provenance)
+    result = PolicyResult.combine(done, policy=name, privileged=privileged, provenance=provenance)
+    return dataclasses.replace(result, ladders=tuple(ladders))

@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
+from cable_env.bench import stress
 from cable_env.bench.metrics import METRICS
 
 __all__ = [
@@ -186,6 +187,23 @@ TRACKS: tuple[Track, ...] = (
             Headline("recovery_time_s", "recovery time", "recovery", fmt=".2f",
                      metric="recovery_time_s"),
         ),
+        note="Alone these scenarios do not separate the policies (all fail the storms, "
+        "none the short gusts); the stress track's ladders rank the hard regime.",
+    ),
+    Track(
+        "stress",
+        "Stress track: ladders, one disturbance from mild to severe. Headline: the "
+        "tolerance fraction (per ladder the share of its levels tolerated, mean over "
+        "ladders), then the geometric mean RMSE over every level",
+        (
+            Headline("tolerance_fraction", "tolerance fraction", "tolerance", fmt=".2f",
+                     better="higher"),
+            Headline("rmse_gmean_m", "RMSE gmean over levels", "RMSE gmean",
+                     metric="rmse_m"),
+        ),
+        note=f"Tolerance: the highest level such that at it and every milder level no "
+        f"episode fails and the mean RMSE over the seeds is ≤ "
+        f"{stress.RMSE_LIMIT_M * 1000:g} mm. Figure: `fragility.png`.",
     ),
 )  # fmt: skip
 TRACK_NAMES = tuple(t.name for t in TRACKS)
@@ -341,6 +359,7 @@ def track_scores(
     baseline: str = BASELINE,
     seed: int = 0,
     seeds: Mapping[str, Mapping[str, Sequence[int]]] | None = None,
+    ladders: Sequence[stress.LadderInfo] = (),
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """Every policy's headline per track, with intervals and ranks.
 
@@ -355,6 +374,7 @@ def track_scores(
         seeds: ``{policy: {scenario: [seed, ...]}}``, the seeds the values are of; when
             given, every policy's list must equal the others' on each scenario (pairs are
             matched by position, so equal counts are not enough).
+        ladders: the ladders whose levels are the ``stress`` scenarios.
 
     Returns:
         ``{policy: {track: {headline, headline_ci95, ..., "scenarios", "rank"}}}``.
@@ -393,6 +413,9 @@ def track_scores(
                     per_seed, policy, scenarios, privileged, reference, baseline, seed
                 )
                 continue
+            if track.name == "stress":  # per ladder, from the levels in order
+                entry[track.name] = _stress(per_seed[policy], ladders)
+                continue
             res: dict[str, Any] = {}
             for h in track.headlines:  # each the mean of scenario means of its metric
                 strata = [_values(per_seed, policy, s, h.metric) for s in scenarios]
@@ -405,6 +428,30 @@ def track_scores(
         ranks = rank({p: _rank_keys(out[p][track.name], track) for p in out})
         for p in out:
             out[p][track.name]["rank"] = ranks[p]
+    return out
+
+
+def _stress(
+    per_seed: Mapping[str, Mapping[str, Sequence[float]]], ladders: Sequence[stress.LadderInfo]
+) -> dict[str, Any]:
+    """One policy's stress headlines and per-ladder curves (``docs/design.md`` §9)."""
+    out: dict[str, Any] = {"ladders": {}}
+    fractions, logs = [], []
+    for lad in ladders:
+        c = stress.curves(lad, per_seed)
+        level, index = stress.tolerance(lad, c["rmse_m"], c["failure_rate"])
+        fractions.append(0.0 if index is None else (index + 1) / len(lad.levels))
+        logs += [math.log(max(r, 1e-12)) for r in c["rmse_m"]]
+        out["ladders"][lad.name] = {
+            "tolerance": level,
+            "tolerance_index": index,
+            "levels": list(lad.levels),
+            **c,
+        }
+    out["tolerance_fraction"] = float(np.mean(fractions)) if fractions else None
+    out["tolerance_fraction_ci95"] = None  # one value per ladder: no seeds to resample
+    out["rmse_gmean_m"] = float(math.exp(np.mean(logs))) if logs else None
+    out["rmse_gmean_m_ci95"] = None
     return out
 
 

@@ -42,26 +42,38 @@ from cable_env.sim.wind import fill_wind_samples, wind_velocity_one
 
 
 @njit(cache=True, inline="always")
-def measure_one(s, e, nz, ref, o):
+def measure_one(s, e, nz, ref, o, step):
     """The true and the measured state of row ``s``, and the reference ``ref``, into ``o``.
 
     The sensors add the episode's white noise (standard normals ``nz`` scaled by the
-    episode row's standard deviations); the wrench-mode allocator keeps the measured
-    position.
+    episode row's standard deviations). The measurement of control step ``step`` goes
+    into the state's ring of past measurements, and the one of step ``step − k`` comes
+    out (the episode's sensor delay k; before step k, the first measurement of the
+    episode): that is what the output reports as measured and what the wrench-mode
+    allocator keeps.
     """
+    size = L.MAX_DELAY_STEPS + 1
+    k = int(step)
+    put = L.S_MEAS_HIST + (k % size) * L.MEAS_SIZE
     for j in range(3):
-        qm = s[L.S_Q + j] + e[L.E_POS_STD] * nz[L.N_POS + j]
+        s[put + j] = s[L.S_Q + j] + e[L.E_POS_STD] * nz[L.N_POS + j]
+        s[put + 3 + j] = s[L.S_QD + j] + e[L.E_VEL_STD] * nz[L.N_VEL + j]
+    for c in range(4):
+        s[put + 6 + c] = s[L.S_T + c] + e[L.E_TEN_STD] * nz[L.N_TEN + c]
+    get = L.S_MEAS_HIST + (max(k - int(e[L.E_DELAY]), 0) % size) * L.MEAS_SIZE
+    for j in range(3):
+        qm = s[get + j]
         s[L.S_QMEAS + j] = qm
         o[L.O_QMEAS + j] = qm
-        o[L.O_QDMEAS + j] = s[L.S_QD + j] + e[L.E_VEL_STD] * nz[L.N_VEL + j]
+        o[L.O_QDMEAS + j] = s[get + 3 + j]
         o[L.O_Q + j] = s[L.S_Q + j]
         o[L.O_QD + j] = s[L.S_QD + j]
         o[L.O_QREF + j] = ref[j]
         o[L.O_QDREF + j] = ref[3 + j]
         o[L.O_QDDREF + j] = ref[6 + j]
-    for k in range(4):
-        o[L.O_TMEAS + k] = s[L.S_T + k] + e[L.E_TEN_STD] * nz[L.N_TEN + k]
-        o[L.O_T + k] = s[L.S_T + k]
+    for c in range(4):
+        o[L.O_TMEAS + c] = s[get + 6 + c]
+        o[L.O_T + c] = s[L.S_T + c]
 
 
 @njit(cache=True, inline="always")
@@ -229,7 +241,7 @@ def _finish(i, row, rows, noise, out):
     ey = ref[1] - s[L.S_Q + 1]
     ez = ref[2] - s[L.S_Q + 2]
     err = math.sqrt(ex * ex + ey * ey + ez * ez)
-    measure_one(s, e, noise[i, row], ref, o)
+    measure_one(s, e, noise[i, row], ref, o, k)
     count[L.I_ROW] = row + 1
     change = 0.0
     for c in range(4):
@@ -320,7 +332,7 @@ def reset_one(i, rows, noise, out):
         o[L.O_TCMD + c] = tension[c]
     count[L.I_STEP] = 0.0
     count[L.I_ROW] = 1.0  # row 0 is this observation's noise; steps use rows 1, 2, …
-    measure_one(s, e, noise[i, 0], ref, o)
+    measure_one(s, e, noise[i, 0], ref, o, 0)
     ex = ref[0] - s[L.S_Q]
     ey = ref[1] - s[L.S_Q + 1]
     ez = ref[2] - s[L.S_Q + 2]

@@ -149,10 +149,16 @@ EPISODE = Layout(
         Field("pos_std", 1, "m"),
         Field("vel_std", 1, "m/s"),
         Field("ten_std", 1, "N"),
+        Field("delay", 1, "control steps", "sensor delay k: measurements arrive k steps late"),
         Field("traj_kind", 1, "", "trajectory code (cable_env.sim.trajectories)"),
         Field("traj", TRAJ_SIZE, "", "trajectory parameters"),
     ),
 )
+
+# Sensor delay: a measurement (position 3, velocity 3, tensions 4) is kept this many
+# control steps; [sensor] delay_steps may be at most MAX_DELAY_STEPS.
+MAX_DELAY_STEPS = 15
+MEAS_SIZE = 10
 
 # State row: what the simulation integrates and remembers between steps.
 STATE = Layout(
@@ -165,6 +171,12 @@ STATE = Layout(
         Field("prev_cmd", 4, "N", "tension command of the previous step"),
         Field("qmeas", 3, "m", "last measured position (the wrench-mode allocator's)"),
         Field("turb_x", 6, "", "turbulence filter state (2 per axis) at the current step"),
+        Field(
+            "meas_hist",
+            (MAX_DELAY_STEPS + 1) * MEAS_SIZE,
+            "m, m/s, N",
+            "ring of the last MAX_DELAY_STEPS + 1 measurements (q, q̇, T), slot = step mod size",
+        ),
     ),
 )
 

@@ -8,7 +8,7 @@ The compiled kernels do not read these objects: :func:`plant_row` flattens a
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -108,15 +108,36 @@ class PlantParams:
 
 @dataclass(frozen=True)
 class SensorParams:
-    """Additive white Gaussian measurement noise, drawn once per control step."""
+    """What the controllers measure: white Gaussian noise drawn once per control step,
+    and a delay.
+
+    ``delay_steps`` = k: every measurement (position, velocity and the cable tensions)
+    reaches the controller k control steps after it was taken; until step k, the first
+    measurement of the episode. The reference and the time are not delayed.
+    """
 
     position_std: float = 0.0  # m
     velocity_std: float = 0.0  # m/s
     tension_std: float = 0.0  # N
+    # control steps; added after the noise fields, so its default stays out of the
+    # scenario hash (cable_env.identity) and earlier results keep their identity
+    delay_steps: int = field(default=0, metadata={"identity_omit_default": True})
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
+            if f.name == "delay_steps":
+                require(
+                    isinstance(value, (int, np.integer))
+                    and not isinstance(value, bool)
+                    and 0 <= value <= L.MAX_DELAY_STEPS,
+                    "SensorParams",
+                    f.name,
+                    f"must be an integer number of control steps in 0…{L.MAX_DELAY_STEPS}, "
+                    f"got {value!r}",
+                )
+                object.__setattr__(self, f.name, int(value))
+                continue
             require(
                 isinstance(value, (int, float))
                 and not isinstance(value, bool)
