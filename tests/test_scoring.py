@@ -220,8 +220,10 @@ def test_the_audit_assigns_the_declared_tracks():
         assign_track([seed(1.0)], 0.5),
         assign_track([seed(-1.0)], 0.0),
     ]
-    assert sorted(assigned) == sorted(scoring.TRACK_NAMES)
-    assert {t.name for t in scoring.TRACKS} == set(assigned)
+    # The audit assigns every track but the ladders' (stress: a level's, whatever its
+    # margin; tests/test_ladders.py).
+    assert sorted(assigned) == sorted(set(scoring.TRACK_NAMES) - {"stress"})
+    assert {t.name for t in scoring.TRACKS} == {*assigned, "stress"}
 
 
 def test_a_headline_named_after_a_metric_is_the_mean_of_its_scenario_means():
