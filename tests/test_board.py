@@ -137,7 +137,7 @@ def test_the_document_follows_the_contract_and_ranks_within_tracks():
 def test_md_csv_and_json_agree(tmp_path):
     paths = write_leaderboard(tmp_path, board(), META)
     assert sorted(p.name for p in paths) == sorted(
-        ["leaderboard.md", "leaderboard.csv", "leaderboard.json", "pareto.png"]
+        ["leaderboard.md", "leaderboard.csv", "leaderboard.json", "index.html", "pareto.png"]
     )
     doc = json.loads((tmp_path / "leaderboard.json").read_text())
     md = (tmp_path / "leaderboard.md").read_text()

@@ -1,13 +1,13 @@
 """Tables, result files and the leaderboard of the evaluator (figures: :mod:`.figures`).
 
 The leaderboard is one document (:func:`leaderboard_doc`, the ``leaderboard.json``
-layout of ``docs/design.md`` §9) and its Markdown and CSV views are rendered from it alone,
-so the three files cannot disagree.
+layout of ``docs/design.md`` §9) and its Markdown, CSV and HTML views
+(:mod:`cable_env.bench.webpage`) are rendered from it alone, so the files cannot disagree.
 
 Files are written through :mod:`cable_env.bench.files` (a temporary file in the target's
 folder, then a rename; through symlinks, devices in place, the usual mode), so an
 interrupted run leaves the previous results intact and never a truncated file, and the
-leaderboard's three files change together.
+leaderboard's files change together.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from cable_env.bench import files, metrics, scoring
 from cable_env.bench.figures import plot_pareto, plot_scenario
 from cable_env.bench.provenance import git_sha
 from cable_env.bench.records import PolicyResult
+from cable_env.bench.webpage import leaderboard_page
 
 __all__ = [
     "format_table",
@@ -33,8 +34,10 @@ __all__ = [
     "plot_scenario",
     "results_from_leaderboard",
     "run_meta",
+    "track_table",
     "write_atomic",
     "write_leaderboard",
+    "write_leaderboard_views",
 ]
 
 PACKAGES = ("numpy", "scipy", "numba", "gymnasium", "stable-baselines3", "torch", "matplotlib")
@@ -212,8 +215,18 @@ def _track_section(doc: Mapping[str, Any], track: scoring.Track) -> str:
     if not names:
         return out + "No scenario of this run is in this track.\n"
     out += f"Scenarios: {', '.join(names)}.\n\n"
+    out += track_table(doc, track.name)
+    return out + (f"\n{track.note}\n" if track.note else "")
+
+
+def track_table(doc: Mapping[str, Any], track_name: str) -> str:
+    """The Markdown ranking table of one track of a leaderboard document: rank, policy
+    (``†`` if privileged) and each headline with its interval, in rank order."""
+    track = next((t for t in scoring.TRACKS if t.name == track_name), None)
+    if track is None:
+        raise ValueError(f"no track {track_name!r}; the tracks: {', '.join(scoring.TRACK_NAMES)}")
     heads = [f"{h.header()} (95 % CI)" for h in track.headlines]
-    out += "| rank | policy | " + " | ".join(heads) + " |\n"
+    out = "| rank | policy | " + " | ".join(heads) + " |\n"
     out += "|---:|---|" + "---:|" * len(heads) + "\n"
     for p in doc["ranking"][track.name]:
         entry = doc["policies"][p]["tracks"][track.name]
@@ -221,7 +234,7 @@ def _track_section(doc: Mapping[str, Any], track: scoring.Track) -> str:
         rank = "—" if entry["rank"] is None else str(entry["rank"])
         marker = " †" if doc["policies"][p]["privileged"] else ""
         out += f"| {rank} | {p}{marker} | " + " | ".join(cells) + " |\n"
-    return out + (f"\n{track.note}\n" if track.note else "")
+    return out
 
 
 def _audit_section(doc: Mapping[str, Any]) -> str:
@@ -308,14 +321,23 @@ def write_leaderboard(
     *,
     doc: Mapping[str, Any] | None = None,
 ) -> list[Path]:
-    """Write leaderboard.md, .csv, .json and pareto.png into ``out_dir``; returns the paths.
+    """Write leaderboard.md, .csv, .json, index.html and pareto.png into ``out_dir``.
 
-    The three text files are views of one :func:`leaderboard_doc` (``doc``, if already
+    The four text files are views of one :func:`leaderboard_doc` (``doc``, if already
     made from ``results`` and ``meta``) and are replaced together; the figure is
-    written just before them.
+    written just before them. Returns the paths.
+    """
+    doc = leaderboard_doc(results, meta) if doc is None else doc
+    return write_leaderboard_views(out_dir, doc)
+
+
+def write_leaderboard_views(out_dir: str | Path, doc: Mapping[str, Any]) -> list[Path]:
+    """The files of :func:`write_leaderboard` from its document alone (no episode is run).
+
+    ``python scripts/render_leaderboard.py`` rewrites a leaderboard folder's views from its
+    ``leaderboard.json`` this way; the JSON is written back unchanged.
     """
     out_dir = Path(out_dir)
-    doc = leaderboard_doc(results, meta) if doc is None else doc
     pareto = plot_pareto(
         out_dir / "pareto.png",
         {
@@ -323,11 +345,15 @@ def write_leaderboard(
             for p, e in doc["policies"].items()
         },
     )
+    figures = {}
+    if pareto is not None and pareto.is_file():  # a device written in place has no bytes
+        figures[pareto.name] = pareto.read_bytes()
     texts = {
         out_dir / "leaderboard.md": _markdown(doc),
         out_dir / "leaderboard.csv": _csv(doc),
         out_dir / "leaderboard.json": json.dumps(doc, indent=2) + "\n",
+        out_dir / "index.html": leaderboard_page(doc, figures),
     }
-    # The three views of one result change together (a Ctrl-C cannot split them).
+    # The views of one result change together (a Ctrl-C cannot split them).
     files.write_together(texts)
     return [*texts, *([pareto] if pareto is not None else [])]
