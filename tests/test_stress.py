@@ -87,7 +87,7 @@ def test_the_leaderboard_files_hold_the_stress_section_and_the_figure(tmp_path):
     }
     meta = {"git_sha": "x", "seeds": [0, 1], "scenario_hashes": {}}
     doc = leaderboard_doc(results, meta)
-    assert doc["ladders"]["lad"]["feasibility_limit"] == 3.0  # margins 3, 1.5, 0, −1.5: the third level
+    assert doc["ladders"]["lad"]["feasibility_limit"] == 3.0  # margins 3, 1.5, 0, −1.5
     assert doc["ladders"]["lad"]["scenarios"] == list(LADDER.scenarios)
     stress = doc["policies"]["msmc"]["tracks"]["stress"]
     assert set(stress["ladders"]["lad"]) >= {
