@@ -125,6 +125,31 @@ def scenario_catalogue() -> str:
     return _md_table(headers, rows, numeric_from=99)
 
 
+def ladder_catalogue(split: str = "test") -> str:
+    """Every built-in ladder of ``split``: base, field, levels and, when the committed
+    leaderboard ran it, the audit's feasibility limit."""
+    import cable_env
+
+    held = board().get("ladders") or {}
+    rows = []
+    for name in cable_env.ladder_names(split):
+        lad = cable_env.get_ladder(name)
+        follow = ", ".join(f"`{k}` = {v:g} × level" for k, v in lad.follow.items())
+        limit = held.get(name, {}).get("feasibility_limit", "—") if name in held else "—"
+        rows.append(
+            [
+                f"`{name}`",
+                f"`{lad.source.rpartition('/')[2]}`",
+                f"`{lad.field}`" + (f" ({follow})" if follow else ""),
+                ", ".join(lad.labels),
+                "none" if limit is None else str(limit if limit == "—" else f"{limit:g}"),
+                " ".join((lad.description or lad.base.get("description", "")).split()),
+            ]
+        )
+    headers = ["ladder", "file", "field", "levels", "feasibility limit", "what it sweeps"]
+    return _md_table(headers, rows, numeric_from=99)
+
+
 def scenario_hashes() -> str:
     """Each registered scenario's identity and where it is defined; whether the
     committed leaderboard scored this definition."""
@@ -224,6 +249,7 @@ GENERATORS = {
     "track-table": track_table,
     "metric-table": metric_table,
     "audit-table": audit_table,
+    "ladder-catalogue": ladder_catalogue,
     "metric-list": metric_list,
     "leave-one-out": leave_one_out,
 }
