@@ -386,7 +386,8 @@ def _run(
         write_atomic(args.json, json.dumps(result.to_json(), indent=2) + "\n")
         print(f"wrote {args.json}")
     if args.plot:
-        for spec in scenarios:
+        # The standalone scenarios; ladder levels only when the run is ladders alone.
+        for spec in [s for s in scenarios if not getattr(s, "ladder", None)] or scenarios:
             records = {}
             for name in dict.fromkeys([*FIGURE_POLICIES, args.policy]):
                 if name not in names and not policies.is_user_policy(name):
