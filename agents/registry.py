@@ -14,7 +14,9 @@ from typing import Any
 import numpy as np
 import yaml
 
+from agents.model_files import ARCHIVE_LIMIT, TRUST_HINT, first_line
 from cable_env.bench.policies import PolicySpec
+from cable_env.inputs import read_text
 from cable_env.sim.params import PlantParams
 
 __all__ = [
@@ -56,7 +58,7 @@ def _read_zoo_yaml(path: Path) -> dict[str, Any]:
     if not path.is_file():
         return {}
     try:
-        data = yaml.load(path.read_text("utf-8"), Loader=_ZooLoader)  # a SafeLoader subclass
+        data = yaml.load(read_text(path, "RL Zoo settings file"), Loader=_ZooLoader)  # safe
     except yaml.YAMLError as exc:
         raise ValueError(f"{path}: invalid YAML ({str(exc).splitlines()[0]})") from None
     return data if isinstance(data, dict) else {}
@@ -73,17 +75,54 @@ class _NormalizedModel:
         return self.model.predict(self.normalizer.normalize_obs(obs), deterministic=deterministic)
 
 
-def load_zoo_residual(model: str | Path, params: PlantParams, dt: float) -> Any:
+def _load_normalizer(stats: Path, trust_pickle: bool) -> Any:
+    """RL Zoo's ``vecnormalize.pkl``: a pickle, so read only when the user trusts it.
+
+    Raises:
+        ValueError: not trusted, missing, over the size cap, unreadable, or not SB3's
+            VecNormalize; each names the file.
+    """
+    import pickle
+
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    if not stats.is_file():
+        raise ValueError(f"{stats}: missing (the run was trained with normalize: true)")
+    if not trust_pickle:
+        raise ValueError(
+            f"{stats}: the observation statistics of this RL Zoo run are a pickle, which can "
+            f"run any code when read; {TRUST_HINT}"
+        )
+    if stats.stat().st_size > ARCHIVE_LIMIT:
+        raise ValueError(f"{stats}: larger than the {ARCHIVE_LIMIT} bytes it may have")
+    try:
+        with open(stats, "rb") as f:
+            normalizer = pickle.load(f)
+    except Exception as exc:  # a torn or foreign pickle raises any type
+        raise ValueError(f"{stats}: cannot read it ({first_line(exc)})") from None
+    if not isinstance(normalizer, VecNormalize):
+        raise ValueError(f"{stats}: holds a {type(normalizer).__name__}, not SB3's VecNormalize")
+    normalizer.training = False
+    return normalizer
+
+
+def load_zoo_residual(
+    model: str | Path, params: PlantParams, dt: float, trust_pickle: bool = False
+) -> Any:
     """A residual agent trained by RL Zoo on ``CableRobotResidual-v0``, as a policy.
 
     The residual settings are the env's ``config`` keyword from the run's ``env_kwargs``
     (the env's defaults when none was given); with ``normalize`` on, observations pass
-    through the run's saved ``vecnormalize.pkl`` statistics first.
+    through the run's saved ``vecnormalize.pkl`` statistics first, which is a pickle and
+    is read only with ``trust_pickle``. The model zip itself is read without unpickling
+    (:func:`agents.model_files.load_model`) unless ``trust_pickle``.
     """
-    import pickle
-
-    from agents.residual import ResidualPolicy, algorithm_class, model_algorithm
-    from agents.residual_env import ResidualConfig
+    from agents.residual import (
+        ResidualPolicy,
+        load_sb3_model,
+        model_algorithm,
+    )
+    from agents.residual_env import ResidualConfig, residual_action_space
 
     path = Path(model)
     folder = zoo_run_folder(path)
@@ -98,38 +137,32 @@ def load_zoo_residual(model: str | Path, params: PlantParams, dt: float) -> Any:
     env_kwargs = {**(args.get("env_kwargs") or {}), **(hyper.get("env_kwargs") or {})}
     config = ResidualConfig.from_mapping(env_kwargs.get("config"))
     algo = model_algorithm(path)
-    try:
-        sb3_model = algorithm_class(algo).load(path, device="cpu")
-    except Exception as exc:  # SB3 and torch raise any type on a damaged file
-        raise ValueError(f"{path}: cannot load the {algo} model ({type(exc).__name__})") from None
-    if hyper.get("normalize"):
-        stats = folder / "vecnormalize.pkl"
-        if not stats.is_file():
-            raise ValueError(f"{path}: trained with normalize but {stats} is missing")
-        with open(stats, "rb") as f:
-            normalizer = pickle.load(f)  # RL Zoo's own file, written by SB3's VecNormalize
-        normalizer.training = False
+    obs_space, act_space = config.observation_space(), residual_action_space()
+    # Refuse an untrusted statistics pickle before the model is loaded.
+    normalizer = (
+        _load_normalizer(folder / "vecnormalize.pkl", trust_pickle)
+        if hyper.get("normalize")
+        else None
+    )
+    sb3_model = load_sb3_model(path, algo, obs_space, act_space, trust_pickle)
+    if normalizer is not None:
         sb3_model = _NormalizedModel(sb3_model, normalizer)
-    policy = ResidualPolicy(sb3_model, params, dt, config=config)
-    expected = tuple(policy.core.observation_space.shape)
-    got = tuple(sb3_model.observation_space.shape)
-    if got != expected:
-        raise ValueError(
-            f"{path}: the model observes {got}, the residual settings of its run {expected}"
-        )
-    return policy
+    return ResidualPolicy(sb3_model, params, dt, config=config)
 
 
-def load_residual(params: PlantParams, dt: float, *, model: str | Path, **_: Any) -> Any:
+def load_residual(
+    params: PlantParams, dt: float, *, model: str | Path, trust_pickle: bool = False, **_: Any
+) -> Any:
     """The residual agent in ``model`` (a ``train.py`` model or an RL Zoo run's) for a plant.
 
-    The registry's builder: the gain preset and the true plant are not used.
+    The registry's builder: the gain preset and the true plant are not used. Nothing in
+    the files is unpickled unless ``trust_pickle`` (``evaluate.py --trust-pickle``).
     """
     if zoo_run_folder(model) is not None:
-        return load_zoo_residual(model, params, dt)
+        return load_zoo_residual(model, params, dt, trust_pickle)
     from agents.residual import load_residual_policy
 
-    return load_residual_policy(model, params, dt)
+    return load_residual_policy(model, params, dt, trust_pickle=trust_pickle)
 
 
 def registered_policies() -> dict[str, PolicySpec]:

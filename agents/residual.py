@@ -11,9 +11,7 @@ Training and evaluation run the same :class:`~agents.residual_env.ResidualCore`.
 
 from __future__ import annotations
 
-import json
 import time
-import zipfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -22,6 +20,14 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
+from agents.model_files import (
+    archive_sizes,
+    first_line,
+    load_model,
+    read_data,
+    read_entry,
+    saved_shape,
+)
 from agents.residual_env import (
     FORCE_SCALE,
     LEGACY_CONFIG,
@@ -52,8 +58,14 @@ def saved_residual_config(model: Any, scale: float | None = None) -> ResidualCon
     Models saved before the residual could be shaped carry only ``residual_scale`` (and
     ``base``): they get :data:`~agents.residual_env.LEGACY_CONFIG` with that scale.
     """
-    saved = dict(getattr(model, "residual_config", None) or {})
-    values = dict(saved.get("residual", {}))
+    return _residual_config_of(getattr(model, "residual_config", None), scale)
+
+
+def _residual_config_of(saved: Any, scale: float | None = None) -> ResidualConfig:
+    """:func:`saved_residual_config` of the ``residual_config`` value saved with a model."""
+    saved = dict(saved) if isinstance(saved, Mapping) else {}
+    values = saved.get("residual", {})
+    values = dict(values) if isinstance(values, Mapping) else {}
     if "scale" not in values and "residual_scale" in saved:
         values["scale"] = saved["residual_scale"]
     if scale is not None:
@@ -229,42 +241,64 @@ def algorithm_class(algo: str):
 
 def model_algorithm(path: str | Path) -> str:
     """Which SB3 algorithm saved the model zip at ``path`` (read from its ``data`` entry)."""
-    try:
-        with zipfile.ZipFile(path) as z:
-            raw = z.read("data")
-    except (OSError, KeyError, EOFError, RuntimeError, zipfile.BadZipFile) as exc:
-        raise ValueError(f"{path}: not a Stable-Baselines3 model file ({exc})") from None
-    try:
-        data = json.loads(raw)
-    except ValueError:  # JSONDecodeError and UnicodeDecodeError
-        raise ValueError(f"{path}: malformed model: its 'data' entry is not JSON") from None
+    data = read_data(path)
     if not isinstance(data, dict) or not isinstance(data.get("policy_class", {}), dict):
         raise ValueError(f"{path}: malformed model: its 'data' entry has no policy_class table")
     module = str(data.get("policy_class", {}).get("__module__", ""))
     for algo in ALGORITHMS:
         if f".{algo}." in module or module.endswith(f".{algo}"):
             return algo
-    if "ActorCritic" in str(data.get("policy_class", {})):
+    if "ActorCriticPolicy" in str(data.get("policy_class", {})):
         return "ppo"
     raise ValueError(f"{path}: cannot tell which algorithm saved this model")
 
 
 def load_residual_policy(
-    path: str | Path, params: PlantParams, dt: float, scale: float | None = None
+    path: str | Path,
+    params: PlantParams,
+    dt: float,
+    scale: float | None = None,
+    trust_pickle: bool = False,
 ) -> ResidualPolicy:
-    """Load a residual agent saved by ``train.py``; its residual scale is stored with it."""
+    """Load a residual agent saved by ``train.py``; its residual task is stored with it.
+
+    Nothing in the file is unpickled (:func:`agents.model_files.load_model`) unless
+    ``trust_pickle``.
+    """
+    from agents.residual_env import residual_action_space
+
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"model file not found: {path}")
     algo = model_algorithm(path)
-    _check_weights(path)
+    data = read_data(path)
     try:
-        model = algorithm_class(algo).load(path, device="cpu")
+        config = _residual_config_of(data.get("residual_config"), scale)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: the residual task saved with it is invalid ({exc})") from None
+    obs_space, act_space = config.observation_space(), residual_action_space()
+    model = load_sb3_model(path, algo, obs_space, act_space, trust_pickle)
+    return ResidualPolicy(model, params, dt, config=config)
+
+
+def load_sb3_model(
+    path: Path, algo: str, obs_space: Any, act_space: Any, trust_pickle: bool = False
+) -> Any:
+    """The SB3 model in ``path`` for these spaces, on the CPU, nothing in it unpickled
+    unless ``trust_pickle``; any failure is one ``ValueError`` line naming the file."""
+    _check_weights(path)
+    check_saved_spaces(path, read_data(path), obs_space, act_space)
+    try:
+        return load_model(
+            algorithm_class(algo), path, obs_space, act_space,
+            trust_pickle=trust_pickle, device="cpu",
+        )  # fmt: skip
+    except ValueError as exc:
+        if str(exc).startswith(f"{path}: "):  # ours: a refusal that names the file already
+            raise
+        raise ValueError(f"{path}: cannot load the {algo} model ({first_line(exc)})") from None
     except Exception as exc:  # SB3 and torch raise any type on a damaged file
-        raise ValueError(f"{path}: cannot load the {algo} model ({_first_line(exc)})") from None
-    policy = ResidualPolicy(model, params, dt, scale)  # the task saved with the model
-    _check_model_spaces(path, model, policy)
-    return policy
+        raise ValueError(f"{path}: cannot load the {algo} model ({first_line(exc)})") from None
 
 
 def _check_weights(path: Path) -> None:
@@ -273,37 +307,31 @@ def _check_weights(path: Path) -> None:
 
     import torch
 
-    with zipfile.ZipFile(path) as z:
-        for name in z.namelist():
-            if not name.endswith(".pth"):
-                continue
-            try:
-                torch.load(io.BytesIO(z.read(name)), map_location="cpu", weights_only=True)
-            except Exception as exc:  # torch raises several unrelated types here
-                raise ValueError(
-                    f"{path}: {name} inside the model is damaged ({type(exc).__name__})"
-                ) from None
+    for name in archive_sizes(path):
+        if not name.endswith(".pth"):
+            continue
+        raw = read_entry(path, name)  # its size is checked before it is read
+        try:
+            torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
+        except Exception as exc:  # torch raises several unrelated types here
+            raise ValueError(
+                f"{path}: {name} inside the model is damaged ({type(exc).__name__})"
+            ) from None
 
 
-def _first_line(exc: BaseException) -> str:
-    """``Type: first line`` of an exception, without a leading 'Error:' of its own."""
-    line = (str(exc).strip().splitlines() or [""])[0].strip()
-    if line.lower().startswith("error:"):
-        line = line[len("error:") :].strip()
-    return f"{type(exc).__name__}: {line}" if line else type(exc).__name__
+def check_saved_spaces(path: Path, data: Mapping[str, Any], obs_space: Any, act_space: Any) -> None:
+    """Refuse at load, not at the first predict, a model made for another env.
 
-
-def _check_model_spaces(path: Path, model: Any, policy: ResidualPolicy) -> None:
-    """Refuse at load, not at the first predict, a model made for another env."""
-    from agents.residual_env import residual_action_space
-
-    expected_obs = tuple(policy.core.observation_space.shape)
-    expected_act = tuple(residual_action_space().shape)
-    got_obs = tuple(getattr(model.observation_space, "shape", None) or ())
-    got_act = tuple(getattr(model.action_space, "shape", None) or ())
-    if (got_obs, got_act) != (expected_obs, expected_act):
-        raise ValueError(
-            f"{path}: the model was trained for observations {got_obs} and actions "
-            f"{got_act}; the residual agent here has observations {expected_obs} and "
-            f"actions {expected_act}"
-        )
+    The shapes are the ones the file's JSON declares for its spaces (the weights, loaded
+    next, must fit them too).
+    """
+    got_obs = saved_shape(data, "observation_space")
+    got_act = saved_shape(data, "action_space")
+    expected = (tuple(obs_space.shape), tuple(act_space.shape))
+    if None in (got_obs, got_act) or (got_obs, got_act) == expected:
+        return
+    raise ValueError(
+        f"{path}: the model was trained for observations {got_obs} and actions "
+        f"{got_act}; the residual agent here has observations {expected[0]} and "
+        f"actions {expected[1]}"
+    )

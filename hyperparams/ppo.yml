@@ -3,8 +3,8 @@
 #       --conf-file hyperparams/ppo.yml
 # normalize is false on purpose: both envs scale their observations already (errors in cm,
 # forces in 100 N), and a model without VecNormalize statistics is scored by evaluate.py
-# as it is. A run with normalize: true also works: evaluate.py reads the vecnormalize.pkl
-# RL Zoo saves next to the model.
+# as it is. A run with normalize: true also works: evaluate.py --trust-pickle reads the
+# vecnormalize.pkl RL Zoo saves next to the model (a pickle: see docs/security.md).
 
 # The residual agent on top of MSMC: action = a force residual in [-1, 1]^3.
 CableRobotResidual-v0:

@@ -741,10 +741,12 @@ def test_model_algorithm_errors_are_one_line(tmp_path, entries, needle):
 
 
 def test_first_line_of_an_exception():
-    assert R._first_line(RuntimeError("Error: bad thing\nmore")) == "RuntimeError: bad thing"
-    assert R._first_line(KeyError()) == "KeyError"
-    assert R._first_line(ValueError("  two\nlines")) == "ValueError: two"
-    assert R._first_line(OSError("error:")) == "OSError"
+    from agents.model_files import first_line
+
+    assert first_line(RuntimeError("Error: bad thing\nmore")) == "RuntimeError: bad thing"
+    assert first_line(KeyError()) == "KeyError"
+    assert first_line(ValueError("  two\nlines")) == "ValueError: two"
+    assert first_line(OSError("error:")) == "OSError"
 
 
 @pytest.fixture(scope="module")

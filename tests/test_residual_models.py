@@ -59,3 +59,151 @@ def test_damaged_model_is_one_line(pendulum_model, tmp_path, entry, content, nee
     with pytest.raises(ValueError) as info:
         _load(broken)
     assert needle in str(info.value) and "\n" not in str(info.value)
+
+
+# ------------------------------------------------------- untrusted model files (pickles)
+SHIPPED = Path(__file__).resolve().parent.parent / "leaderboard" / "residual_ppo.zip"
+
+
+class _Payload:
+    """Unpickled, it writes ``marker``: what a hostile model file could do instead."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (exec, (f"open({self.marker!r}, 'w').write('ran')",))
+
+
+def _pickled(marker: Path) -> str:
+    import base64
+    import pickle
+
+    return base64.b64encode(pickle.dumps(_Payload(marker))).decode()
+
+
+def _with_data(dst: Path, change) -> Path:
+    """A copy of the shipped model whose ``data`` JSON went through ``change``."""
+    import json
+    import zipfile
+
+    with zipfile.ZipFile(SHIPPED) as z:
+        data = json.loads(z.read("data"))
+    change(data)
+    return _rewrite_entry(SHIPPED, dst, "data", json.dumps(data).encode())
+
+
+def _load_shipped_like(path: Path, trust_pickle: bool = False):
+    from agents.registry import load_residual
+    from cable_env.scenarios import resolve_scenario
+
+    spec = resolve_scenario("paper")
+    return load_residual(spec.nominal, spec.plant.dt, model=path, trust_pickle=trust_pickle)
+
+
+def test_a_pickle_in_a_model_file_never_runs(tmp_path, capsys):
+    from clitools import evaluate_in_process
+
+    marker = tmp_path / "marker"
+    added = _with_data(
+        tmp_path / "added.zip",
+        lambda d: d.update(evil={":type:": "<class 'x'>", ":serialized:": _pickled(marker)}),
+    )
+    with pytest.raises(ValueError) as info:
+        _load_shipped_like(added)
+    assert f"{added}: its data entry holds a pickled 'evil'" in str(info.value)
+    assert "--trust-pickle" in str(info.value)
+    status, _, err = evaluate_in_process(
+        capsys, "--policy", "residual", "--model", str(added), "--scenario", "paper",
+        "--seeds", "0",
+    )  # fmt: skip
+    assert status == 2 and err.startswith("error: ") and err.count("\n") == 1
+    # A payload in place of an entry the loader rebuilds is never read either.
+    swapped = _with_data(
+        tmp_path / "swapped.zip",
+        lambda d: d["policy_class"].update({":serialized:": _pickled(marker)}),
+    )
+    policy = _load_shipped_like(swapped)
+    assert type(policy.model.policy).__name__ == "ActorCriticPolicy"
+    assert not marker.exists()
+    # The payloads are live: trusting the file runs them (and then fails on their None).
+    with pytest.raises(ValueError, match="cannot load the ppo model"):
+        _load_shipped_like(swapped, trust_pickle=True)
+    assert marker.read_text() == "ran"
+
+
+def test_shipped_model_loads_without_unpickling_and_scores_as_recorded(monkeypatch):
+    import json
+
+    from stable_baselines3.common import save_util
+
+    from cable_env.bench.evaluation import rollout
+
+    trusted = rollout(_load_shipped_like(SHIPPED, trust_pickle=True), "paper", [0]).metrics[0]
+
+    class NoPickle:
+        @staticmethod
+        def loads(*args, **kwargs):
+            raise AssertionError("a pickle in the model file was read")
+
+    monkeypatch.setattr(save_util, "cloudpickle", NoPickle)
+    safe = rollout(_load_shipped_like(SHIPPED), "paper", [0]).metrics[0]
+    assert safe == trusted
+    board = json.loads((SHIPPED.parent / "leaderboard.json").read_text())
+    recorded = board["policies"]["residual"]["per_seed"]["paper"]["rmse_m"][0]
+    assert safe["rmse_m"] == pytest.approx(recorded, rel=1e-6)
+
+
+def test_a_model_entry_declaring_gigabytes_is_refused_before_reading(tmp_path):
+    """A 28 MB zip can declare a 6 GiB entry; the declared size is checked first (the zip
+    reader never returns more than it declares)."""
+    import struct
+
+    raw = bytearray(SHIPPED.read_bytes())
+    at = raw.index(b"PK\x01\x02")  # central directory record of the first entry
+    while raw[at + 46 : at + 46 + struct.unpack_from("<H", raw, at + 28)[0]] != b"policy.pth":
+        at = raw.index(b"PK\x01\x02", at + 4)
+    struct.pack_into("<I", raw, at + 24, 0xFFFF_FFF0)  # uncompressed size: ~4 GiB
+    bomb = tmp_path / "bomb.zip"
+    bomb.write_bytes(bytes(raw))
+    with pytest.raises(ValueError) as info:
+        _load_shipped_like(bomb)
+    assert f"{bomb}: its entries unpack to " in str(info.value)
+    assert "(policy.pth: 4294967280)" in str(info.value) and "refused before reading" in str(
+        info.value
+    )
+
+
+def _zoo_run(tmp_path: Path, stats: bytes) -> Path:
+    """An RL Zoo run folder of the shipped model, trained with ``normalize``."""
+    import shutil
+
+    run = tmp_path / "logs" / "ppo" / "CableRobotResidual-v0_1"
+    settings = run / "CableRobotResidual-v0"
+    settings.mkdir(parents=True)
+    shutil.copy(SHIPPED, run / "CableRobotResidual-v0.zip")
+    (settings / "config.yml").write_text("!!python/object/apply:collections.OrderedDict\n"
+                                         "- - - normalize\n    - true\n")  # fmt: skip
+    (settings / "args.yml").write_text("!!python/object/apply:collections.OrderedDict\n"
+                                       "- - - env\n    - CableRobotResidual-v0\n")  # fmt: skip
+    (settings / "vecnormalize.pkl").write_bytes(stats)
+    return run / "CableRobotResidual-v0.zip"
+
+
+def test_vecnormalize_pickle_is_read_only_when_trusted_and_checked(tmp_path):
+    import pickle
+
+    marker = tmp_path / "marker"
+    model = _zoo_run(tmp_path, pickle.dumps(_Payload(marker)))
+    stats = model.parent / "CableRobotResidual-v0" / "vecnormalize.pkl"
+    with pytest.raises(ValueError) as info:
+        _load_shipped_like(model)
+    assert str(info.value).startswith(f"{stats}: the observation statistics of this RL Zoo")
+    assert "--trust-pickle" in str(info.value) and not marker.exists()
+    # Trusted, it is read (the payload runs) and what it held is checked.
+    with pytest.raises(ValueError, match=r"holds a NoneType, not SB3's VecNormalize$"):
+        _load_shipped_like(model, trust_pickle=True)
+    assert marker.read_text() == "ran"
+    stats.write_bytes(b"\x80\x04garbage")
+    with pytest.raises(ValueError, match=rf"^{stats}: cannot read it \(\w+"):
+        _load_shipped_like(model, trust_pickle=True)

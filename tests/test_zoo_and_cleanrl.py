@@ -14,6 +14,7 @@ import pytest
 from clitools import (
     EVALUATE,
     ROOT,
+    one_error_line,
     run,
 )
 
@@ -60,6 +61,14 @@ def test_rl_zoo_residual_model_is_scored_by_evaluate_like_in_its_own_env(tmp_pat
         EVALUATE,
         *("--policy", "residual", "--model", str(model_file.relative_to(tmp_path))),
         *("--scenario", "paper", "--seeds", "0", "--json", "zoo.json"),
+        cwd=tmp_path,
+    )
+    # Its VecNormalize statistics are a pickle: refused unless the user trusts the run.
+    assert "vecnormalize.pkl: the observation statistics" in one_error_line(res)
+    res = run(
+        EVALUATE,
+        *("--policy", "residual", "--model", str(model_file.relative_to(tmp_path))),
+        *("--scenario", "paper", "--seeds", "0", "--json", "zoo.json", "--trust-pickle"),
         cwd=tmp_path,
     )
     assert res.returncode == 0, res.stderr

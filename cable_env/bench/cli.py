@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import sys
 import time
@@ -77,6 +78,11 @@ def build_parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="PATH", help="write the metrics as JSON")
     p.add_argument("--plot", metavar="DIR", help="write PNG figures into DIR")
     p.add_argument("--model", metavar="PATH", help="trained model of a learned policy")
+    p.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="with --model: let its files unpickle (runs their code; docs/security.md)",
+    )
     p.add_argument(
         "--leaderboard", action="store_true", help="every registered policy on the test split"
     )
@@ -255,6 +261,11 @@ def run_evaluate(
     from cable_env.bench import audit_command
 
     try:
+        # Only with the flag: a stand-in factory need not know the keyword.
+        if getattr(args, "trust_pickle", False):
+            if args.model is None:
+                raise ValueError("--trust-pickle goes with --model (it is about model files)")
+            make_policy = functools.partial(make_policy, trust_pickle=True)
         if args.audit:
             audit_command.check_audit_flags(args)
             seeds = _seeds(args)

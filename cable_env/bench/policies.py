@@ -186,6 +186,7 @@ def make_policy(
     model: str | Path | None = None,
     preset: str = "tuned",
     true_params: PlantParams | None = None,
+    trust_pickle: bool = False,
 ) -> Any:
     """Build policy ``name`` for a plant; learned policies load ``model``.
 
@@ -196,6 +197,8 @@ def make_policy(
         model: trained model file of a learned policy.
         preset: gain preset of the classical controllers.
         true_params: the scenario's true plant; only privileged policies receive it.
+        trust_pickle: a learned policy may unpickle what its model files hold (pickles
+            run code when read: ``docs/security.md``); without it they are refused.
 
     Raises:
         ValueError: an unknown name, a model missing or given to a policy that takes
@@ -218,7 +221,9 @@ def make_policy(
         raise ValueError(
             f"--model is for learned policies ({', '.join(learned_names())}), not {name!r}"
         )
-    return spec.build(params, dt, preset=preset, true_params=true_params, model=model)
+    # Only a learned policy's builder is told (a classical one reads no file).
+    kwargs = {"trust_pickle": True} if trust_pickle and spec.needs_model else {}
+    return spec.build(params, dt, preset=preset, true_params=true_params, model=model, **kwargs)
 
 
 # ------------------------------------------------------------------ users' controllers
