@@ -11,7 +11,7 @@ import sys
 
 
 def main(argv: list[str] | None = None) -> int:
-    from cable_env.bench.commandline import OneLineParser
+    from cable_env.bench.commandline import OneLineParser, error_message
 
     p = OneLineParser(description=__doc__.splitlines()[0])
     p.add_argument("file", help="sweep YAML (see agents/sweep.py)")
@@ -22,16 +22,23 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--num-cpus must be positive, got {args.num_cpus}")
     if args.address and args.num_cpus is not None:
         p.error("--num-cpus is for a local Ray; a cluster brings its own")
-    from agents.sweep import load_sweep, run_sweep
+    from agents.sweep import load_sweep, require_ray, run_sweep
 
     try:
+        require_ray(search=False)  # before the file's trial configs are checked (seconds)
         sweep = load_sweep(args.file)
+        require_ray(search=sweep.search is not None)
         rows = run_sweep(sweep, address=args.address, num_cpus=args.num_cpus)
     except KeyboardInterrupt:
         print("interrupted: finished trials' run folders are kept", file=sys.stderr)
         return 130
+    except ImportError as exc:  # installed but broken: still one line
+        print(
+            f"error: {error_message(exc)} (a broken install of the sweep extra?)", file=sys.stderr
+        )
+        return 2
     except (ValueError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {error_message(exc)}", file=sys.stderr)
         return 2
     best = min(rows, key=lambda r: r["rmse_m"])
     print(f"{len(rows)} trials; best {1000 * best['rmse_m']:.2f} mm ({best['runs'][0]})")

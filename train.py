@@ -33,8 +33,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--algo", required=True, help="sac, td3 or ppo")
     p.add_argument("--timesteps", type=int, required=True, help="total environment steps")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, required=True, help="run folder")
-    p.add_argument("--config", type=Path, help="hyperparameter YAML (default: agents/configs)")
+    p.add_argument("--out", required=True, help="run folder")
+    p.add_argument("--config", help="hyperparameter YAML (default: agents/configs)")
     p.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
     p.add_argument(
         "--overwrite",
@@ -45,9 +45,15 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.resume and args.overwrite:
         p.error("--resume continues the run in --out and --overwrite deletes it; give one")
+    for flag, value in (("--out", args.out), ("--config", args.config)):
+        if value is not None and not value.strip():  # Path("") would be the current folder
+            p.error(f"{flag}: the path is empty")
+    args.out = Path(args.out)
+    args.config = Path(args.config) if args.config is not None else None
     try:  # importing torch and SB3 takes seconds: a Ctrl-C there is no traceback either
         from agents.runs import NothingToDo, TrainingInterrupted
         from agents.training import TrainArgs, train
+        from cable_env.inputs import LockedError
     except KeyboardInterrupt:
         print(NOTHING_WRITTEN, file=sys.stderr)
         return 130
@@ -80,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     except MemoryError:
         print("error: out of memory; lower buffer_size or n_envs", file=sys.stderr)
         return 2
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, LockedError) as exc:
         print(f"error: {error_message(exc)}", file=sys.stderr)
         return 2
     print(f"done: {out}")

@@ -1,24 +1,29 @@
 """Run folders of ``train.py``: one run per folder, checked settings, safe checkpoints.
 
-- **A folder belongs to one run.** A fresh run refuses a folder that holds another
-  run's files (``config.yaml``, ``args.json``, models, ``best.json``, checkpoints, ...),
-  so an old ``best_model.zip`` can never sit beside a new ``args.json``. ``--overwrite``
-  deletes those files (only those: anything else in the folder is left) and starts
-  clean; ``--resume`` continues the run and must agree with its recorded algorithm,
-  seed and config.
+- **A folder belongs to one run, and to one process at a time.** A fresh run refuses a
+  folder that holds another run's files (``config.yaml``, ``args.json``, models,
+  ``best.json``, checkpoints, ...), so an old ``best_model.zip`` can never sit beside a
+  new ``args.json``. ``--overwrite`` deletes those files (only those: anything else in
+  the folder is left) and starts clean; ``--resume`` continues the run and must agree
+  with its recorded algorithm, seed and config. ``train.py`` holds the folder's
+  :class:`~cable_env.inputs.FolderLock` while it runs, so a second one into it (with
+  ``--overwrite`` or ``--resume`` too) is refused, naming the first one's PID.
 - **Settings are checked before the folder is touched**: frequencies and sizes are
-  positive integers, every ``hyperparameters`` key is an argument of the SB3 class,
-  and the replay or rollout buffer fits in the memory available now.
+  positive integers, ``hyperparameters`` and ``policy_kwargs`` are arguments of the SB3
+  class and its policy, of the right kind and range (:mod:`agents.sb3_settings`), and
+  the replay or rollout buffer fits in the memory available now. ``--resume`` checks a
+  run's ``config.yaml`` and ``best.json`` the same way, since either may be hand-edited.
 - **Checkpoints are written atomically** (:func:`cable_env.bench.files.save_via`), the
   replay buffer before the model, so a model checkpoint that exists is whole.
   ``--resume`` takes the newest checkpoint that reads back (zip CRCs, ``data``, every
   tensor file) and says which unreadable ones it skipped.
+- **Nothing read back is unpickled**: a checkpoint loads through
+  :func:`agents.model_files.load_model`, and the replay buffer is saved as its plain
+  arrays (``.npz``) rather than SB3's pickle of the buffer object.
 """
 
 from __future__ import annotations
 
-import difflib
-import inspect
 import io
 import json
 import re
@@ -29,17 +34,26 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from agents.model_files import archive_sizes, first_line, load_model, read_data, read_entry
+from agents.sb3_settings import check_hyperparameters, check_policy_kwargs
+from cable_env.bench.commandline import error_message
 from cable_env.bench.files import save_via
 from cable_env.bench.memory import memory_available
+from cable_env.inputs import FolderLock, read_text
+from cable_env.sim.checks import is_finite_number
 
 __all__ = [
     "NothingToDo",
+    "TrainingFailed",
     "TrainingInterrupted",
     "check_settings",
     "checkpoint_paths",
     "claim_folder",
     "discard_fresh_run",
     "load_checkpoint",
+    "read_best",
     "readable_checkpoints",
     "recorded_args",
     "save_checkpoint",
@@ -59,6 +73,9 @@ RUN_FILES = (
 RUN_FOLDERS = ("checkpoints", "tb")
 RESUME_ARGS = re.compile(r"args_resume_\d+\.json")
 CHECKPOINT = re.compile(r"ckpt_(\d+)_steps\.zip")
+# The arrays of SB3's ReplayBuffer a checkpoint keeps (next_observations is None with
+# optimize_memory_usage), with its write position and whether it has wrapped.
+BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 # Settings that must be positive integers, with what they count.
 POSITIVE_INTS = {
     "n_envs": "robots stepped together",
@@ -66,15 +83,16 @@ POSITIVE_INTS = {
     "checkpoint_freq": "steps between checkpoints",
     "torch_threads": "torch threads",
 }
-# Arguments train.py passes to the SB3 constructor itself.
-RESERVED_HYPERPARAMETERS = {"seed", "device", "verbose", "tensorboard_log", "policy_kwargs"}
-EXTRA_HYPERPARAMETERS = {"td3": {"action_noise_std"}}  # ours, turned into SB3 objects
 SB3_DEFAULT_BUFFER = 1_000_000  # SAC/TD3 buffer_size when the config gives none
 MEMORY_SHARE = 0.8  # of the memory available now that one run may plan to use
 
 
 class NothingToDo(Exception):
     """``--resume`` of a run that has already done the steps asked for (exit status 0)."""
+
+
+class TrainingFailed(ValueError):
+    """Training stopped with an error after it began (a diverging run, a full disk...)."""
 
 
 class TrainingInterrupted(KeyboardInterrupt):
@@ -128,8 +146,11 @@ def discard_fresh_run(out: Path, existed: bool) -> None:
             shutil.rmtree(path, ignore_errors=True)
         else:
             path.unlink(missing_ok=True)
-    if not existed and out.is_dir() and not any(out.iterdir()):
-        out.rmdir()
+    if not existed and out.is_dir():
+        lock = FolderLock(out).path  # ours, held by this process until it exits
+        if all(p == lock for p in out.iterdir()):
+            lock.unlink(missing_ok=True)
+            out.rmdir()
 
 
 def recorded_args(out: Path) -> dict[str, Any]:
@@ -139,6 +160,33 @@ def recorded_args(out: Path) -> dict[str, Any]:
     except (OSError, ValueError):
         return {}
     return data if isinstance(data, dict) else {}
+
+
+def read_best(path: Path) -> dict[str, Any]:
+    """A run's ``best.json`` (``{"score": None}`` when there is none yet), checked.
+
+    Raises:
+        ValueError: naming the file, when it is not a JSON table whose ``score`` is a
+            finite number (or null) and whose ``step`` is a non-negative integer.
+    """
+    if not path.exists():
+        return {"score": None}
+    hint = "restore it, or delete it to let the next validation choose the best anew"
+    try:
+        data = json.loads(read_text(path, "best-model record", 2**20))
+    except ValueError as exc:  # InputError, JSONDecodeError
+        raise ValueError(f"{path}: unreadable ({error_message(exc)}); {hint}") from None
+    score = data.get("score") if isinstance(data, dict) else None
+    step = data.get("step", 0) if isinstance(data, dict) else None
+    if not isinstance(data, dict):
+        problem = "is not a JSON table"
+    elif score is not None and not is_finite_number(score):
+        problem = f"has score {score!r}, not a finite number"
+    elif isinstance(step, bool) or not isinstance(step, int) or step < 0:
+        problem = f"has step {step!r}, not a non-negative integer"
+    else:
+        return data
+    raise ValueError(f"{path}: {problem}; {hint}")
 
 
 # -------------------------------------------------------------------------- settings
@@ -172,9 +220,9 @@ def check_settings(
 
     Raises:
         ValueError: a frequency or size is not a positive integer, ``eval_seeds`` is not
-            a list of distinct non-negative integers, a ``hyperparameters`` key is no
-            argument of ``cls`` (or one train.py sets itself), or the buffer would not
-            fit in memory.
+            a list of distinct non-negative integers, ``hyperparameters`` or
+            ``policy_kwargs`` that SB3 cannot take (:mod:`agents.sb3_settings`), or the
+            buffer would not fit in memory.
     """
     for key in POSITIVE_INTS:
         _positive_int(cfg, key, where)
@@ -188,36 +236,11 @@ def check_settings(
         raise ValueError(
             f"{where}: eval_seeds must be a list of distinct non-negative integers, got {seeds!r}"
         )
-    kwargs = cfg.get("policy_kwargs")
-    if kwargs is not None and not isinstance(kwargs, dict):
-        raise ValueError(f"{where}: policy_kwargs must be a mapping, got {kwargs!r}")
+    check_policy_kwargs(cfg.get("policy_kwargs"), cls, where)
     hyper = cfg.get("hyperparameters") or {}
     if not isinstance(hyper, dict):
         raise ValueError(f"{where}: hyperparameters must be a mapping, got {hyper!r}")
-    accepted = set(inspect.signature(cls.__init__).parameters) - {"self", "policy", "env"}
-    accepted |= EXTRA_HYPERPARAMETERS.get(algo, set())
-    for key in hyper:
-        if key in RESERVED_HYPERPARAMETERS:
-            raise ValueError(
-                f"{where}: hyperparameters: {key} is set by train.py"
-                + (" (use the top-level policy_kwargs)" if key == "policy_kwargs" else "")
-            )
-        if key not in accepted:
-            close = difflib.get_close_matches(key, sorted(accepted), n=1)
-            hint = f"; did you mean {close[0]}?" if close else ""
-            raise ValueError(
-                f"{where}: hyperparameters: {key!r} is not an argument of "
-                f"stable_baselines3.{cls.__name__}{hint}"
-            )
-    for key in ("buffer_size", "n_steps", "batch_size", "learning_starts"):
-        if key in hyper and (
-            isinstance(hyper[key], bool)
-            or not isinstance(hyper[key], int)
-            or hyper[key] < (0 if key == "learning_starts" else 1)
-        ):
-            raise ValueError(
-                f"{where}: hyperparameters: {key} must be a positive integer, got {hyper[key]!r}"
-            )
+    check_hyperparameters(hyper, algo, cls, where)
     need = buffer_bytes(cfg, algo, obs_size, act_size)
     available = memory_available()
     if available is not None and need > MEMORY_SHARE * available:
@@ -244,18 +267,19 @@ def _unreadable(path: Path) -> str | None:
     import torch
 
     try:
+        sizes = archive_sizes(path)  # the size cap, before anything is read
         with zipfile.ZipFile(path) as z:
             bad = z.testzip()
-            if bad is not None:
-                return f"{bad} fails its checksum"
-            data = json.loads(z.read("data"))
-            if not isinstance(data, dict):
-                return "its data entry is not a table"
-            for name in z.namelist():
-                if name.endswith(".pth"):
-                    torch.load(io.BytesIO(z.read(name)), map_location="cpu", weights_only=True)
+        if bad is not None:
+            return f"{bad} fails its checksum"
+        if not isinstance(read_data(path), dict):
+            return "its data entry is not a table"
+        for name in sizes:
+            if name.endswith(".pth"):
+                raw = read_entry(path, name)
+                torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
     except Exception as exc:  # zipfile, json and torch each raise their own types
-        return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}".rstrip(": ")
+        return first_line(exc)
     return None
 
 
@@ -278,8 +302,18 @@ def readable_checkpoints(folder: Path) -> list[tuple[Path, int]]:
     return []
 
 
-def load_checkpoint(cls: type, candidates: list[tuple[Path, int]], **load_kwargs: Any):
+def load_checkpoint(
+    cls: type,
+    candidates: list[tuple[Path, int]],
+    settings: Mapping[str, Any],
+    env: Any,
+    **load_kwargs: Any,
+):
     """Load the first candidate that loads, with its replay buffer when it has one.
+
+    Nothing is unpickled: the model's pickled entries are rebuilt from ``env`` and the
+    run's SB3 ``settings`` (:func:`agents.model_files.load_model`), the replay buffer is
+    plain arrays (:func:`save_checkpoint`).
 
     Returns:
         (model, path, steps) of the checkpoint loaded.
@@ -289,21 +323,58 @@ def load_checkpoint(cls: type, candidates: list[tuple[Path, int]], **load_kwargs
     """
     for path, steps in candidates:
         try:
-            model = cls.load(path, **load_kwargs)
+            model = load_model(
+                cls, path, env.observation_space, env.action_space,
+                settings=settings, env=env, **load_kwargs,
+            )  # fmt: skip
         except Exception as exc:  # SB3 raises assorted types on a damaged or foreign file
-            _warn(f"skipping checkpoint {path} ({type(exc).__name__}: {exc})")
+            _warn(f"skipping checkpoint {path} ({first_line(exc)})")
             continue
-        buffer = path.with_name(path.stem + "_replay_buffer.pkl")
-        if hasattr(model, "load_replay_buffer"):
-            if buffer.is_file():
-                try:
-                    model.load_replay_buffer(buffer)
-                except Exception as exc:  # a pickle of the wrong shape or a torn file
-                    _warn(f"{buffer} is unreadable ({type(exc).__name__}); empty replay buffer")
-            else:
-                _warn(f"{path} has no replay buffer beside it; continuing with an empty one")
+        if getattr(model, "replay_buffer", None) is not None:
+            _restore_buffer(model.replay_buffer, path)
         return model, path, steps
     raise ValueError("--resume: no checkpoint could be loaded")
+
+
+def _buffer_path(checkpoint: Path) -> Path:
+    return checkpoint.with_name(f"{checkpoint.stem}_replay_buffer.npz")
+
+
+def _restore_buffer(buffer: Any, checkpoint: Path) -> None:
+    """Fill ``buffer`` from the arrays saved beside ``checkpoint``, or warn and leave it."""
+    path = _buffer_path(checkpoint)
+    if not path.is_file():
+        pickled = checkpoint.with_name(f"{checkpoint.stem}_replay_buffer.pkl")
+        why = (
+            f"{pickled} is a pickle, which is never read (it could run any code)"
+            if pickled.is_file()
+            else f"{checkpoint} has no replay buffer beside it"
+        )
+        _warn(f"{why}; continuing with an empty replay buffer")
+        return
+    arrays = {n: getattr(buffer, n) for n in BUFFER_ARRAYS if getattr(buffer, n, None) is not None}
+    try:
+        # The saved arrays must be these very shapes: cap the read at their size.
+        archive_sizes(path, sum(a.nbytes for a in arrays.values()) + 2**16)
+        with np.load(path, allow_pickle=False) as saved:
+            for name, array in arrays.items():
+                got = saved[name]
+                if got.shape != array.shape or got.dtype != array.dtype:
+                    raise ValueError(f"{name} is {got.dtype}{list(got.shape)}, not "
+                                     f"{array.dtype}{list(array.shape)}")  # fmt: skip
+                array[...] = got
+            pos, full = int(saved["pos"]), bool(saved["full"])
+    except Exception as exc:  # a torn file, a foreign one, another buffer size
+        _warn(f"{path} is unreadable ({first_line(exc)}); continuing with an empty replay buffer")
+        for array in arrays.values():
+            array[...] = 0
+        return
+    buffer.pos, buffer.full = pos, full
+
+
+def _save_buffer(buffer: Any, path: Path) -> None:
+    arrays = {n: getattr(buffer, n) for n in BUFFER_ARRAYS if getattr(buffer, n, None) is not None}
+    np.savez(path, pos=np.int64(buffer.pos), full=np.bool_(buffer.full), **arrays)
 
 
 def save_model(model: Any, path: Path) -> Path:
@@ -312,8 +383,13 @@ def save_model(model: Any, path: Path) -> Path:
 
 
 def save_checkpoint(model: Any, folder: Path, steps: int) -> Path:
-    """Write ``ckpt_<steps>_steps.zip`` (and its replay buffer first) into ``folder``."""
+    """Write ``ckpt_<steps>_steps.zip`` (and its replay buffer first) into ``folder``.
+
+    The replay buffer (SAC, TD3) is its arrays in an ``.npz`` (read back without
+    pickles), not SB3's pickle of the buffer object.
+    """
     folder.mkdir(parents=True, exist_ok=True)
-    if hasattr(model, "save_replay_buffer"):
-        save_via(folder / f"ckpt_{steps}_steps_replay_buffer.pkl", model.save_replay_buffer)
+    if getattr(model, "replay_buffer", None) is not None:
+        name = _buffer_path(folder / f"ckpt_{steps}_steps.zip")
+        save_via(name, lambda tmp: _save_buffer(model.replay_buffer, tmp))
     return save_model(model, folder / f"ckpt_{steps}_steps.zip")

@@ -48,7 +48,18 @@ from typing import Any
 
 import yaml
 
-__all__ = ["SearchSpec", "SweepConfig", "load_sweep", "run_sweep", "run_trial", "score_run"]
+from cable_env.inputs import read_text
+
+__all__ = [
+    "SearchSpec",
+    "SweepConfig",
+    "check_trials",
+    "load_sweep",
+    "require_ray",
+    "run_sweep",
+    "run_trial",
+    "score_run",
+]
 
 DISTRIBUTIONS = ("uniform", "loguniform", "randint", "choice")
 SWEEP_KEYS = {
@@ -64,6 +75,7 @@ SWEEP_KEYS = {
     "out",
 }
 SEARCH_KEYS = {"num_samples", "seed", "space"}
+SWEEP_LIMIT = 2**20  # bytes of a sweep file
 OBJECTIVE = "rmse_m"  # mean position RMSE over the scoring episodes, m; minimised
 
 
@@ -129,21 +141,53 @@ def _space(raw: Any, where: str) -> dict[str, tuple[str, list[Any]]]:
     return out
 
 
+def _names(value: Any, where: str, name: str) -> tuple[str, ...]:
+    if value is None:
+        return ()
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise _fail(where, f"{name} must be a list of scenario names, got {value!r}")
+    return tuple(value)
+
+
+def _path_field(raw: dict[str, Any], key: str, where: str) -> str | None:
+    value = raw.get(key)
+    if value is None:
+        return None
+    if not isinstance(value, str) or not value.strip():
+        raise _fail(where, f"{key} must be a non-empty path, got {value!r}")
+    return value
+
+
+def _search(raw: Any, where: str) -> SearchSpec:
+    if not isinstance(raw, dict) or set(raw) - SEARCH_KEYS:
+        raise _fail(where, f"search takes {sorted(SEARCH_KEYS)}")
+    n = raw.get("num_samples")
+    if not isinstance(n, int) or isinstance(n, bool) or n <= 0:
+        raise _fail(where, f"search.num_samples must be a positive integer, got {n!r}")
+    seed = raw.get("seed", 0)
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise _fail(where, f"search.seed must be a non-negative integer, got {seed!r}")
+    return SearchSpec(n, _space(raw.get("space"), where), seed)
+
+
 def load_sweep(path: str | Path) -> SweepConfig:
-    """Read and check a sweep file; relative paths in it are relative to the file."""
+    """Read and check a sweep file; relative paths in it are relative to the file.
+
+    Every trial's training config is checked now, as ``train.py`` would check it (with
+    each end of every searched range, and every choice), so a setting that no trial
+    could train with fails here, naming the sweep file, rather than in every trial.
+    """
     path = Path(path)
     where = str(path)
     try:
-        raw = yaml.safe_load(path.read_text("utf-8"))
-    except OSError as exc:
-        raise _fail(where, f"cannot read ({exc.strerror})") from None
+        raw = yaml.safe_load(read_text(path, "sweep file", SWEEP_LIMIT))
     except yaml.YAMLError as exc:
         raise _fail(where, f"invalid YAML ({str(exc).splitlines()[0]})") from None
     if not isinstance(raw, dict):
         raise _fail(where, "expected a mapping of settings")
     unknown = set(raw) - SWEEP_KEYS
     if unknown:
-        raise _fail(where, f"unknown field(s) {sorted(unknown)}")
+        raise _fail(where, f"unknown field(s) {sorted(unknown, key=str)}")
     for key in ("algo", "timesteps", "seeds", "out"):
         if key not in raw:
             raise _fail(where, f"missing field {key!r}")
@@ -154,19 +198,11 @@ def load_sweep(path: str | Path) -> SweepConfig:
     steps = raw["timesteps"]
     if not isinstance(steps, int) or isinstance(steps, bool) or steps <= 0:
         raise _fail(where, f"timesteps must be a positive integer, got {steps!r}")
-    search = None
-    if raw.get("search") is not None:
-        s = raw["search"]
-        if not isinstance(s, dict) or set(s) - SEARCH_KEYS:
-            raise _fail(where, f"search takes {sorted(SEARCH_KEYS)}")
-        n = s.get("num_samples")
-        if not isinstance(n, int) or isinstance(n, bool) or n <= 0:
-            raise _fail(where, f"search.num_samples must be a positive integer, got {n!r}")
-        search = SearchSpec(n, _space(s.get("space"), where), int(s.get("seed", 0)))
+    search = _search(raw["search"], where) if raw.get("search") is not None else None
     overrides = raw.get("overrides") or {}
-    if not isinstance(overrides, dict):
+    if not isinstance(overrides, dict) or not all(isinstance(k, str) for k in overrides):
         raise _fail(where, "overrides must be a mapping of config keys to values")
-    scenarios = raw.get("eval_scenarios") or []
+    scenarios = _names(raw.get("eval_scenarios"), where, "eval_scenarios")
     from cable_env.scenarios import scenario_names
 
     train = scenario_names("train")
@@ -174,9 +210,9 @@ def load_sweep(path: str | Path) -> SweepConfig:
     if bad:
         raise _fail(where, f"eval_scenarios: {bad[0]!r} is not a train-split scenario")
     cpus = raw.get("cpus_per_trial", 1.0)
-    if not isinstance(cpus, (int, float)) or cpus <= 0:
-        raise _fail(where, f"cpus_per_trial must be positive, got {cpus!r}")
-    base = raw.get("base_config")
+    if isinstance(cpus, bool) or not isinstance(cpus, (int, float)) or not 0 < cpus < math.inf:
+        raise _fail(where, f"cpus_per_trial must be a positive finite number, got {cpus!r}")
+    base = _path_field(raw, "base_config", where)
     base_path = (path.parent / base).resolve() if base else None
     if base_path is not None and not base_path.is_file():
         raise _fail(where, f"base_config not found: {base_path}")
@@ -184,25 +220,78 @@ def load_sweep(path: str | Path) -> SweepConfig:
         algo=raw["algo"],
         timesteps=steps,
         seeds=_int_list(raw["seeds"], where, "seeds"),
-        out=(path.parent / str(raw["out"])).resolve(),
+        out=(path.parent / _path_field(raw, "out", where)).resolve(),
         base_config=base_path,
         overrides=dict(overrides),
         search=search,
         eval_seeds=_int_list(raw.get("eval_seeds", [20000, 20001, 20002]), where, "eval_seeds"),
-        eval_scenarios=tuple(scenarios),
+        eval_scenarios=scenarios,
         cpus_per_trial=float(cpus),
     )
-    # The sweep's training config must load: a bad key fails now, not in every trial.
-    try:
-        trial_config(cfg, {k: _example(v) for k, v in (search.space if search else {}).items()})
-    except ValueError as exc:
-        raise _fail(where, str(exc)) from None
+    check_trials(cfg, where)
     return cfg
 
 
-def _example(dist: tuple[str, list[Any]]) -> Any:
-    _kind, args = dist
-    return args[0]
+def _corners(dist: tuple[str, list[Any]]) -> list[Any]:
+    """Values a distribution can take that bound what a trial may get: both ends of a
+    range (as floats for the continuous ones, which never sample integers), every choice."""
+    kind, args = dist
+    if kind == "choice":
+        return list(args)
+    if kind == "randint":  # high exclusive, as in numpy
+        return [int(args[0]), int(args[1]) - 1]
+    return [float(args[0]), float(args[1])]
+
+
+def check_trials(sweep: SweepConfig, where: str) -> None:
+    """Check the training config of the trials as ``train.py`` will (:func:`trial_config`).
+
+    The overrides alone first; then each searched key with each of its :func:`_corners`
+    in turn, on top of them (a key at a time, so an error names the value that causes it).
+
+    Raises:
+        ValueError: naming ``where`` (and the searched value), for a config no trial
+            could train with.
+    """
+    from agents.training import checked_run_config
+
+    space = sweep.search.space if sweep.search else {}
+    cases: list[tuple[str, dict[str, Any]]] = [("", {})]
+    cases += [
+        (f"search.space.{key} = {value!r}: ", {key: value})
+        for key, dist in space.items()
+        for value in _corners(dist)
+    ]
+    for label, params in cases:
+        try:
+            cfg = trial_config(sweep, params)
+            checked_run_config(cfg, sweep.algo, f"{where}: {label}trial config")
+        except ValueError as exc:
+            message = str(exc)
+            if not message.startswith(where):
+                message = f"{where}: {label}{message}"
+            raise ValueError(message) from None
+
+
+def require_ray(search: bool) -> None:
+    """Refuse now, in one line, a sweep that the installed packages cannot run.
+
+    Raises:
+        ValueError: Ray Tune (or, for a search, Optuna) is not installed.
+    """
+    import importlib.util
+
+    needed = ["ray", "ray.tune"] + (["optuna"] if search else [])
+    for name in needed:
+        try:
+            found = importlib.util.find_spec(name) is not None
+        except (ImportError, ValueError):  # a parent package missing or half-installed
+            found = False
+        if not found:
+            raise ValueError(
+                f"sweeps run on Ray Tune{' with Optuna' if search else ''}, and {name} is not "
+                "installed; install them with: pip install -e '.[sweep]'"
+            )
 
 
 def _set(cfg: dict[str, Any], dotted: str, value: Any) -> None:

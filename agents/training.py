@@ -21,18 +21,20 @@ Validation and checkpoints are SB3 callbacks (:class:`ValidationCallback`, an
 ``eval_freq`` and ``checkpoint_freq`` steps rounded up to whole vector steps of
 ``n_envs`` robots, as SB3 counts its callback calls.
 
-A folder belongs to one run, settings are checked before it is touched, every file is
-written atomically, and Ctrl-C leaves a checkpoint (see :mod:`agents.runs`).
+A folder belongs to one run and one process at a time, settings are checked before it is
+touched, every file is written atomically, Ctrl-C leaves a checkpoint, and nothing a run
+reads back is unpickled (see :mod:`agents.runs`).
 """
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import shlex
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -42,6 +44,7 @@ import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 
 from agents import runs
+from agents.model_files import first_line
 from agents.residual import (
     ALGORITHMS,
     RESIDUAL_SCALE,
@@ -51,11 +54,14 @@ from agents.residual import (
     zero_last_layer,
 )
 from agents.residual_env import LEGACY_CONFIG, ResidualConfig
+from agents.sb3_settings import sb3_kwargs
 from agents.smoothness import CapsConfig, install_caps
 from cable_env.bench.evaluation import rollout
+from cable_env.bench.files import write_together
 from cable_env.bench.provenance import git_sha
 from cable_env.bench.reporting import write_atomic
 from cable_env.bench.running import FAILED_RMSE
+from cable_env.inputs import FolderLock, read_text
 from cable_env.scenarios import scenario_names
 from cable_env.sim.params import PlantParams
 from cable_env.task.reward import TaskParams
@@ -65,7 +71,10 @@ __all__ = [
     "RunCheckpointCallback",
     "TrainArgs",
     "ValidationCallback",
+    "check_fields",
+    "checked_run_config",
     "load_config",
+    "parse_config",
     "train",
 ]
 
@@ -88,6 +97,7 @@ CONFIG_KEYS = {
     "checkpoint_freq",
     "torch_threads",
 }
+CONFIG_LIMIT = 2**20  # bytes of a config file: they are about 2 kB
 
 
 @dataclass
@@ -105,32 +115,44 @@ class TrainArgs:
 
 
 def load_config(algo: str, path: Path | None = None) -> dict[str, Any]:
-    """Read and check a hyperparameter file (safe YAML loader, unknown keys are errors)."""
+    """Read and check a hyperparameter file (safe YAML loader, unknown keys are errors).
+
+    The file is read with a size cap; an empty path, a folder, a FIFO or a device is
+    refused (:func:`cable_env.inputs.read_text`).
+    """
     if algo not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algo!r}; use one of {', '.join(ALGORITHMS)}")
     if path is None:
         text = (resources.files("agents") / "configs" / f"{algo}.yaml").read_text("utf-8")
-        where = f"agents/configs/{algo}.yaml"
-    else:
-        try:
-            text = Path(path).read_text("utf-8")
-        except OSError as exc:
-            raise ValueError(f"{path}: cannot read config ({exc.strerror})") from None
-        where = str(path)
+        return parse_config(text, algo, f"agents/configs/{algo}.yaml")
+    return parse_config(read_text(path, "config file", CONFIG_LIMIT), algo, str(path))
+
+
+def parse_config(text: str, algo: str, where: str) -> dict[str, Any]:
+    """The checked settings of a config's YAML ``text``; errors name ``where``."""
     try:
         cfg = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise ValueError(f"{where}: invalid YAML ({str(exc).splitlines()[0]})") from None
+    return check_fields(cfg, algo, where)
+
+
+def check_fields(cfg: Any, algo: str, where: str) -> dict[str, Any]:
+    """``cfg`` if it is a config mapping of known fields, each block of which checks.
+
+    (The SB3 arguments and sizes are checked with the defaults filled in, by
+    :func:`checked_run_config`.)
+    """
     if not isinstance(cfg, dict):
         raise ValueError(f"{where}: expected a mapping of settings")
     unknown = set(cfg) - CONFIG_KEYS
     if unknown:
-        raise ValueError(f"{where}: unknown field(s) {sorted(unknown)}")
+        raise ValueError(f"{where}: unknown field(s) {sorted(unknown, key=str)}")
     if cfg.get("algo", algo) != algo:
         raise ValueError(f"{where}: written for {cfg['algo']!r}, not {algo!r}")
     cfg["algo"] = algo
-    TaskParams(**cfg.get("task", {}))  # type-checks the task block
-    residual_config(cfg, where)  # and the residual shaping block
+    task_params(cfg, where)
+    residual_config(cfg, where)
     try:
         CapsConfig.from_mapping(cfg.get("caps"))
     except (TypeError, ValueError) as exc:
@@ -140,6 +162,21 @@ def load_config(algo: str, path: Path | None = None) -> dict[str, Any]:
     if isinstance(budget, bool) or not isinstance(budget, (int, float)) or not budget > 0:
         raise ValueError(f"{where}: selection_tv_ratio must be a positive number, got {budget!r}")
     return cfg
+
+
+def task_params(cfg: dict[str, Any], where: str = "config") -> TaskParams:
+    """The reward and failure settings of a config's ``task`` block."""
+    block = cfg.get("task") or {}
+    if not isinstance(block, dict):
+        raise ValueError(f"{where}: task must be a mapping of settings, got {block!r}")
+    known = [f.name for f in fields(TaskParams)]
+    unknown = sorted(set(block) - set(known), key=str)
+    if unknown:
+        raise ValueError(f"{where}: task: unknown setting(s) {unknown}; known: {known}")
+    try:
+        return TaskParams(**block)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: task: {exc}") from None
 
 
 def residual_config(cfg: dict[str, Any], where: str = "config") -> ResidualConfig:
@@ -234,33 +271,45 @@ def _with_defaults(cfg: dict[str, Any]) -> dict[str, Any]:
     return cfg
 
 
+def checked_run_config(cfg: Any, algo: str, where: str) -> dict[str, Any]:
+    """A config mapping as a run uses it: with its defaults, every setting checked against
+    SB3 and the memory available (what ``train.py`` checks before touching a folder)."""
+    cfg = _with_defaults(check_fields(cfg, algo, where))
+    obs_size = int(residual_config(cfg, where).observation_space().shape[0])
+    runs.check_settings(cfg, algo, algorithm_class(algo), obs_size, 3, where)
+    return cfg
+
+
 def _checked_config(args: TrainArgs) -> dict[str, Any]:
     """The config of a fresh run with its defaults, every setting checked (no file written)."""
-    cfg = _with_defaults(load_config(args.algo, args.config))
     where = str(args.config) if args.config else f"agents/configs/{args.algo}.yaml"
-    obs_size = int(residual_config(cfg, where).observation_space().shape[0])
-    runs.check_settings(cfg, args.algo, algorithm_class(args.algo), obs_size, 3, where)
-    return cfg
+    return checked_run_config(load_config(args.algo, args.config), args.algo, where)
+
+
+def _saved_config(args: TrainArgs, out: Path) -> dict[str, Any]:
+    """The run's ``config.yaml``, checked as a fresh run's config is (it may be hand-edited)."""
+    path = out / "config.yaml"
+    text = read_text(path, "run config", CONFIG_LIMIT)
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ValueError(f"--resume: {path} is unreadable ({str(exc).splitlines()[0]})") from None
+    if not isinstance(raw, dict) or "algo" not in raw:
+        raise ValueError(f"--resume: {path} is not a run config")
+    if raw["algo"] != args.algo:
+        raise ValueError(f"--resume: {out} was trained with {raw['algo']}, not {args.algo}")
+    return checked_run_config(parse_config(text, args.algo, str(path)), args.algo, str(path))
 
 
 def _resume_plan(args: TrainArgs, out: Path) -> tuple[dict[str, Any], list[tuple[Path, int]]]:
     """The saved config and the readable checkpoints (newest first) of the run to resume.
 
     Raises:
-        ValueError: no run in ``out``, or one of another algorithm, seed or config, or no
-            readable checkpoint.
+        ValueError: no run in ``out``, or one of another algorithm, seed or config, a
+            config or ``best.json`` that does not check, or no readable checkpoint.
         runs.NothingToDo: the run has already done ``args.timesteps`` steps.
     """
-    if not (out / "config.yaml").is_file():
-        raise ValueError(f"--resume: no run to continue in {out} (config.yaml missing)")
-    try:
-        cfg = yaml.safe_load((out / "config.yaml").read_text("utf-8"))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise ValueError(f"--resume: {out}/config.yaml is unreadable ({exc})") from None
-    if not isinstance(cfg, dict) or "algo" not in cfg:
-        raise ValueError(f"--resume: {out}/config.yaml is not a run config")
-    if cfg["algo"] != args.algo:
-        raise ValueError(f"--resume: {out} was trained with {cfg['algo']}, not {args.algo}")
+    cfg = _saved_config(args, out)
     recorded = runs.recorded_args(out)
     if recorded.get("seed") is not None and recorded["seed"] != args.seed:
         raise ValueError(
@@ -274,6 +323,7 @@ def _resume_plan(args: TrainArgs, out: Path) -> tuple[dict[str, Any], list[tuple
                 f"--resume: {args.config} differs from the run's config.yaml in "
                 f"{', '.join(changed)}; a resumed run keeps its config (leave out --config)"
             )
+    runs.read_best(out / "best.json")  # checked now, not at the first validation
     if not runs.checkpoint_paths(out / "checkpoints"):
         raise ValueError(f"--resume: no checkpoint in {out / 'checkpoints'}")
     candidates = runs.readable_checkpoints(out / "checkpoints")
@@ -292,28 +342,42 @@ def train(args: TrainArgs) -> Path:
     """Train (or resume) a residual agent; returns the run folder.
 
     Everything that can be checked is checked before the folder is touched (see
-    :mod:`agents.runs`). A fresh run that fails before its first training step removes
-    what it wrote. Ctrl-C during training writes a checkpoint and raises
-    :class:`agents.runs.TrainingInterrupted` naming it.
+    :mod:`agents.runs`). The folder is held with a :class:`~cable_env.inputs.FolderLock`
+    for the whole run, so a second ``train.py`` into it (``--overwrite`` included) is
+    refused, naming this process. A fresh run that fails before its first checkpoint
+    removes what it wrote (nothing could be resumed from it). Ctrl-C during training
+    writes a checkpoint and raises :class:`agents.runs.TrainingInterrupted` naming it.
 
     Raises:
         ValueError: bad arguments or settings, a folder of another run, nothing to resume.
+        cable_env.inputs.LockedError: another live process is writing into the folder.
         agents.runs.NothingToDo: ``--resume`` of a run that already has the steps asked.
     """
     if args.timesteps <= 0:
         raise ValueError(f"--timesteps must be positive, got {args.timesteps}")
     out = Path(args.out)
     if args.resume:
-        return _train(args, *_resume_plan(args, out), started=[True])
+        if not (out / "config.yaml").is_file():
+            raise ValueError(f"--resume: no run to continue in {out} (config.yaml missing)")
+        with FolderLock(out, "training run"):
+            return _train(args, *_resume_plan(args, out))
     cfg = _checked_config(args)
-    existed = runs.claim_folder(out, args.overwrite)
-    started: list[bool] = []
-    try:
-        return _train(args, cfg, [], started)
-    except BaseException:
-        if not started:  # nothing was learnt: leave no half-made run behind
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a folder")
+    existed = out.is_dir()
+    with FolderLock(out, "training run"):
+        runs.claim_folder(out, args.overwrite)
+        try:
+            return _train(args, cfg, [])
+        except BaseException as exc:
+            if runs.checkpoint_paths(out / "checkpoints"):
+                raise  # --resume continues from the checkpoint
             runs.discard_fresh_run(out, existed)
-        raise
+            if isinstance(exc, runs.TrainingFailed):
+                raise runs.TrainingFailed(
+                    f"{exc}; no checkpoint had been written, so the run's files were removed"
+                ) from None
+            raise
 
 
 class StepSchedule:
@@ -361,8 +425,7 @@ class ValidationCallback(EvalCallback):
         self.schedule = StepSchedule(self.eval_freq)
         self.cfg, self.params, self.dt = cfg, params, dt
         self.best_file = Path(out) / "best.json"
-        found = self.best_file.exists()
-        self.best = json.loads(self.best_file.read_text()) if found else {"score": None}
+        self.best = runs.read_best(self.best_file)
         if self.best.get("score") is not None:
             self.best_mean_reward = -float(self.best["score"])
         self.reference = msmc_reference(cfg, params, dt)
@@ -376,10 +439,19 @@ class ValidationCallback(EvalCallback):
         """Keep ``model`` as the best if its ``result`` beats the best; whether it did."""
         if self.best.get("score") is not None and not result["score"] < self.best["score"]:
             return False
-        self.best.update(result, step=step)
+        best = {**self.best, **result, "step": step}
+        # One set: a full disk or a kill leaves the old pair or the new one, never a new
+        # model beside the old score (files.write_together).
+        buffer = io.BytesIO()
+        model.save(buffer)
+        write_together(
+            {
+                Path(self.best_model_save_path) / "best_model.zip": buffer.getvalue(),
+                self.best_file: json.dumps(best, indent=2) + "\n",
+            }
+        )
+        self.best = best
         self.best_mean_reward = -result["score"]
-        runs.save_model(model, Path(self.best_model_save_path) / "best_model.zip")
-        write_atomic(self.best_file, json.dumps(self.best, indent=2) + "\n")
         return True
 
     def _init_callback(self) -> None:
@@ -408,7 +480,7 @@ class RunCheckpointCallback(CheckpointCallback):
     """SB3's ``CheckpointCallback``, writing through :func:`agents.runs.save_checkpoint`.
 
     That writes atomically, the replay buffer first, under the names ``--resume`` reads
-    (``ckpt_<steps>_steps.zip`` and ``ckpt_<steps>_steps_replay_buffer.pkl``).
+    (``ckpt_<steps>_steps.zip`` and ``ckpt_<steps>_steps_replay_buffer.npz``).
     """
 
     def __init__(self, save_freq: int, folder: Path) -> None:
@@ -466,9 +538,8 @@ def _train(
     args: TrainArgs,
     cfg: dict[str, Any],
     candidates: list[tuple[Path, int]],
-    started: list[bool],
 ) -> Path:
-    """The training itself; ``started`` gets an entry once the first step is taken."""
+    """The training itself: config and command files, the env, the model, learning."""
     import torch
 
     out = Path(args.out)
@@ -483,7 +554,7 @@ def _train(
     install_caps(model, CapsConfig.from_mapping(cfg.get("caps")), seed)
     params, dt = env.venv.nominal_params, env.venv.dt
     validation = ValidationCallback(cfg, params, dt, out, model.get_env())
-    wall = _learn(model, args, _callbacks(args, cfg, validation), started)
+    wall = _learn(model, args, _callbacks(args, cfg, validation))
     _finish(model, env, validation, out, wall)
     env.close()
     return out
@@ -525,7 +596,7 @@ def _training_env(cfg: dict[str, Any], seed: int) -> ResidualVecEnv:
     from stable_baselines3.common.utils import set_random_seed
 
     set_random_seed(seed)
-    task = TaskParams(**cfg.get("task", {}))
+    task = task_params(cfg)
     shaping = residual_config(cfg)
     env = ResidualVecEnv(int(cfg["n_envs"]), train_scenarios(cfg), shaping.scale, task, shaping)
     env.seed(seed)
@@ -539,29 +610,23 @@ def _model(
 
     A fresh model carries its residual task as ``model.residual_config`` (saved with it).
     """
-    from stable_baselines3.common.noise import NormalActionNoise
     from stable_baselines3.common.vec_env import VecMonitor
 
     cls, venv, tb = algorithm_class(args.algo), VecMonitor(env), str(Path(args.out) / "tb")
+    kwargs = sb3_kwargs(cfg, args.algo)
     if args.resume:
         model, _, _ = runs.load_checkpoint(
-            cls, candidates, env=venv, device="cpu", tensorboard_log=tb
+            cls, candidates, kwargs, venv, device="cpu", tensorboard_log=tb
         )
         return model
-    hyper = dict(cfg.get("hyperparameters", {}))
-    if args.algo == "td3" and "action_noise_std" in hyper:
-        std = float(hyper.pop("action_noise_std"))
-        hyper["action_noise"] = NormalActionNoise(np.zeros(3), std * np.ones(3))
-    model = cls(
-        "MlpPolicy",
-        venv,
-        seed=args.seed,
-        device="cpu",
-        verbose=0,
-        tensorboard_log=tb,
-        policy_kwargs=cfg.get("policy_kwargs"),
-        **hyper,
-    )
+    try:
+        model = cls("MlpPolicy", venv, seed=args.seed, device="cpu", verbose=0,
+                    tensorboard_log=tb, **kwargs)  # fmt: skip
+    except (TypeError, ValueError, AssertionError) as exc:  # what the checks cannot foresee
+        where = args.config or f"agents/configs/{args.algo}.yaml"
+        raise ValueError(
+            f"{where}: stable_baselines3.{cls.__name__} refused the settings ({first_line(exc)})"
+        ) from None
     zero_last_layer(model, cfg["initial_log_std"])
     shaping = residual_config(cfg)
     model.residual_config = {
@@ -583,14 +648,14 @@ def _callbacks(args: TrainArgs, cfg: dict[str, Any], validation: ValidationCallb
     return CallbackList(parts)
 
 
-def _learn(model: Any, args: TrainArgs, callbacks: Any, started: list[bool]) -> float:
+def _learn(model: Any, args: TrainArgs, callbacks: Any) -> float:
     """Train up to ``args.timesteps``; the wall time (s).
 
     Ctrl-C writes a checkpoint at the step reached (for ``--resume``) and raises
-    :class:`agents.runs.TrainingInterrupted`.
+    :class:`agents.runs.TrainingInterrupted`; any other failure of SB3 or torch (a run
+    that diverges to NaN) is :class:`agents.runs.TrainingFailed`, one line.
     """
     t0 = time.perf_counter()
-    started.append(True)
     try:
         model.learn(
             total_timesteps=args.timesteps - model.num_timesteps,
@@ -606,4 +671,10 @@ def _learn(model: Any, args: TrainArgs, callbacks: Any, started: list[bool]) -> 
                 part.close()
         path = runs.save_checkpoint(model, Path(args.out) / "checkpoints", model.num_timesteps)
         raise runs.TrainingInterrupted(path, model.num_timesteps) from None
+    except (MemoryError, OSError):
+        raise
+    except Exception as exc:  # a diverging run (NaN in torch), a callback's failure
+        raise runs.TrainingFailed(
+            f"training stopped at step {model.num_timesteps}: {first_line(exc)}"
+        ) from None
     return time.perf_counter() - t0

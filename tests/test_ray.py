@@ -7,6 +7,7 @@ from __future__ import annotations
 import hashlib
 import json
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -98,22 +99,74 @@ def test_sweep_files_are_checked_before_ray_starts(tmp_path):
     assert cfg["hyperparameters"]["learning_rate"] == 1e-4
     assert cfg["hyperparameters"]["n_steps"] == 64 and cfg["policy_kwargs"]["net_arch"] == [8]
     assert cfg["hyperparameters"]["gamma"] == 0.98  # the rest from agents/configs/ppo.yaml
-    bad = {
-        "seeds: [0]": ("seeds: [0, 0]", "duplicates"),
-        "algo: ppo": ("algo: a2c", "algo must be one of"),
-        "eval_scenarios: [calm]": ("eval_scenarios: [paper]", "not a train-split scenario"),
-        "{uniform: [5.0, 30.0]}": ("{uniform: [30.0, 5.0]}", "bad range"),
-        "  n_envs: 2": ("  n_robots: 2", "unknown field 'n_robots'"),
-        "out: out": ("out: out\nworkers: 3", "unknown field(s) ['workers']"),
-    }
-    for old, (new, needle) in bad.items():
+    bad = [  # (text in the good file, its replacement, what the error says)
+        ("seeds: [0]", "seeds: [0, 0]", "duplicates"),
+        ("algo: ppo", "algo: a2c", "algo must be one of"),
+        ("eval_scenarios: [calm]", "eval_scenarios: [paper]", "not a train-split scenario"),
+        ("{uniform: [5.0, 30.0]}", "{uniform: [30.0, 5.0]}", "bad range"),
+        ("  n_envs: 2", "  n_robots: 2", "unknown field 'n_robots'"),
+        ("out: out", "out: out\nworkers: 3", "unknown field(s) ['workers']"),
+        # Settings that every trial would fail on are refused at load, naming the file.
+        ("  n_envs: 2", "  n_envs: 0", "n_envs (robots stepped together) must be an integer"),
+        (
+            "  hyperparameters.n_epochs: 1",
+            "  hyperparameters.n_epoch: 1",
+            "'n_epoch' is not an argument of stable_baselines3.PPO; did you mean n_epochs?",
+        ),
+        (
+            "    residual_scale: {uniform",
+            "    hyperparameters.bogus: {uniform",
+            "'bogus' is not an argument of stable_baselines3.PPO",
+        ),
+        (
+            "    residual_scale: {uniform: [5.0, 30.0]}",
+            "    n_envs: {uniform: [0.5, 2.5]}",
+            "search.space.n_envs = 0.5: trial config: n_envs (robots stepped together) must",
+        ),
+        (
+            "\neval_scenarios: [calm]\n",
+            "\neval_scenarios: base-wind\n",
+            "eval_scenarios must be a list of scenario names, got 'base-wind'",
+        ),
+        ("\nout: out", "\nout: out\ncpus_per_trial: .inf", "cpus_per_trial must be a positive"),
+        ("\nout: out\n", "\nout: ''\n", "out must be a non-empty path"),
+    ]
+    for old, new, needle in bad:
         path = tmp_path / "bad.yaml"
+        assert old in SWEEP
         path.write_text(SWEEP.replace(old, new))
         with pytest.raises(ValueError) as err:
             load_sweep(path)
-        assert needle in str(err.value) and str(path) in str(err.value)
+        assert needle in str(err.value) and str(err.value).startswith(f"{path}: "), err.value
     res = run(ROOT / "sweep.py", str(path), cwd=tmp_path)
-    assert "unknown field(s)" in one_error_line(res)
+    assert f"{path}: out must be a non-empty path" in one_error_line(res)
+
+
+# Runs sweep.py as if Ray were not installed: every import of ray or ray.* fails.
+WITHOUT_RAY = """
+import runpy, sys
+
+class NoRay:
+    def find_spec(self, name, path=None, target=None):
+        if name == "ray" or name.startswith("ray."):
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+        return None
+
+sys.meta_path.insert(0, NoRay())
+sys.argv = sys.argv[1:]
+runpy.run_path(sys.argv[0], run_name="__main__")
+"""
+
+
+def test_sweep_without_ray_is_one_line(tmp_path):
+    (tmp_path / "sweep.yaml").write_text(SWEEP)
+    res = subprocess.run(
+        [sys.executable, "-c", WITHOUT_RAY, str(ROOT / "sweep.py"), "sweep.yaml"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    line = one_error_line(res)
+    assert "ray is not installed" in line and "pip install -e '.[sweep]'" in line
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.slow
