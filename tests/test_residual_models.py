@@ -118,6 +118,11 @@ def test_a_pickle_in_a_model_file_never_runs(tmp_path, capsys):
         "--seeds", "0",
     )  # fmt: skip
     assert status == 2 and err.startswith("error: ") and err.count("\n") == 1
+    status, _, err = evaluate_in_process(capsys, "--policy", "msmc", "--trust-pickle")
+    assert (status, err) == (
+        2,
+        "error: --trust-pickle goes with --model (it is about model files)\n",
+    )
     # A payload in place of an entry the loader rebuilds is never read either.
     swapped = _with_data(
         tmp_path / "swapped.zip",
