@@ -173,6 +173,13 @@ def track_table(track: str) -> str:
     return track_table(board(), track)
 
 
+def ladder_tables() -> str:
+    """Per ladder of the committed leaderboard: its limit and each policy's RMSE per level."""
+    from cable_env.bench.reporting import ladder_section
+
+    return ladder_section(board(), level=3)
+
+
 def metric_table(metric_key: str, track: str) -> str:
     """``metric_key``'s mean per scenario of ``track`` and policy, display units."""
     from cable_env.bench.metrics import METRICS
@@ -250,6 +257,7 @@ GENERATORS = {
     "metric-table": metric_table,
     "audit-table": audit_table,
     "ladder-catalogue": ladder_catalogue,
+    "ladder-tables": ladder_tables,
     "metric-list": metric_list,
     "leave-one-out": leave_one_out,
 }
@@ -288,6 +296,8 @@ def on_page_content(html: str, **_: Any) -> str:
 
 def on_files(files: Files, config: Any) -> Files:
     """The committed leaderboard page and figure, served beside the docs."""
-    for name in ("index.html", "pareto.png"):
-        files.append(File.generated(config, f"leaderboard/{name}", abs_src_path=str(BOARD / name)))
+    for name in ("index.html", "pareto.png", "fragility.png"):
+        if (BOARD / name).is_file():
+            path = str(BOARD / name)
+            files.append(File.generated(config, f"leaderboard/{name}", abs_src_path=path))
     return files

@@ -293,13 +293,17 @@ def _audit_section(doc: Mapping[str, Any]) -> str:
     return out
 
 
-def _ladder_section(doc: Mapping[str, Any]) -> str:
-    """Per ladder: its feasibility limit, then each policy's tolerance and RMSE per level."""
+def ladder_section(doc: Mapping[str, Any], level: int = 2) -> str:
+    """Per ladder: its feasibility limit, then each policy's tolerance and RMSE per level
+    (Markdown; ``level`` is the heading level of the section, its ladders one below)."""
     ladders = doc.get("ladders") or {}
     if not ladders:
         return ""
     order = doc["ranking"]["stress"]
-    out = "\n## Stress ladders: RMSE [mm] per level (mean over seeds; ✗: some episode failed)\n"
+    out = (
+        f"\n{'#' * level} Stress ladders: RMSE [mm] per level (mean over seeds; "
+        "✗: some episode failed)\n"
+    )
     for name, lad in ladders.items():
         limit = lad["feasibility_limit"]
         tols = [doc["policies"][p]["tracks"]["stress"]["ladders"][name]["tolerance_index"]
@@ -314,7 +318,8 @@ def _ladder_section(doc: Mapping[str, Any]) -> str:
         elif len(shown) == 1:
             bound += "; every policy alike"
         out += (
-            f"\n### {name}: `{lad['field']}` from {lad['levels'][0]:g} to {lad['levels'][-1]:g}\n\n"
+            f"\n{'#' * (level + 1)} {name}: `{lad['field']}` from {levels[0]:g} to "
+            f"{levels[-1]:g}\n\n"
             f"Feasibility limit (audit): {'none' if limit is None else format(limit, 'g')}; "
             f"{bound}.\n\n"
         )
@@ -356,7 +361,7 @@ def _markdown(doc: Mapping[str, Any]) -> str:
             "\n† privileged: reads the true wind force (or the true plant), an upper bound "
             "rather than a controller.\n"
         )
-    out.append(_ladder_section(doc))
+    out.append(ladder_section(doc))
     out.append(_audit_section(doc))
     out += [_metric_section(doc, m) for m in shown("markdown")]
     return "".join(out)
