@@ -6,6 +6,11 @@ refused before it is opened, and a file larger than the cap is refused instead o
 read into memory. Every folder the project writes a set of results into (a leaderboard, a
 training run) is held with :class:`FolderLock` while it writes, so that a second writer is
 refused in one line that names the holder instead of interleaving with it.
+
+Every name a user gives that ends up in a file name or a report (a scenario's, a
+policy's) is checked by :func:`name_problem`: ASCII letters, digits and ``-_.@:`` only,
+not starting with a dot, at most :data:`MAX_NAME_LENGTH` characters. So no name holds a
+path separator, a ``..``, a control character, a space, or Markdown and HTML syntax.
 """
 
 from __future__ import annotations
@@ -14,14 +19,29 @@ import contextlib
 import errno
 import fcntl
 import os
+import re
 import stat
 from pathlib import Path
 
-__all__ = ["DEFAULT_TEXT_LIMIT", "FolderLock", "InputError", "LockedError", "read_text"]
+__all__ = [
+    "DEFAULT_TEXT_LIMIT",
+    "MAX_NAME_LENGTH",
+    "NAME_CHARACTERS",
+    "FolderLock",
+    "InputError",
+    "LockedError",
+    "decode_text",
+    "name_problem",
+    "read_bytes",
+    "read_text",
+]
 
 # Scenario, config and merge files are kilobytes; a leaderboard.json is about a megabyte.
 DEFAULT_TEXT_LIMIT = 64 * 2**20  # bytes
 LOCK_NAME = ".lock"
+NAME_CHARACTERS = "letters, digits and - _ . @ :"  # how the messages describe the set
+MAX_NAME_LENGTH = 100  # characters; a derived file name stays well under 255 bytes
+_SAFE_NAME = re.compile(r"[A-Za-z0-9_.@:-]+")
 
 
 class InputError(ValueError):
@@ -38,11 +58,32 @@ def _check_path(path: str | Path, what: str) -> Path:
     return Path(path)
 
 
-def read_text(path: str | Path, what: str = "file", limit: int = DEFAULT_TEXT_LIMIT) -> str:
-    """The UTF-8 text of a regular file of at most ``limit`` bytes (a leading BOM dropped).
+def name_problem(name: object) -> str | None:
+    """Why ``name`` is not a safe scenario or policy name, or None when it is one.
+
+    A safe name is 1 to :data:`MAX_NAME_LENGTH` ASCII letters, digits and ``-_.@:``, and
+    does not start with a dot: it can be part of a file name in any folder (no separator,
+    no ``..``, no hidden file) and is printed as it is in tables, Markdown and HTML.
+    """
+    if not isinstance(name, str):
+        return f"must be a string, got {type(name).__name__}"
+    if not name:
+        return "must not be empty"
+    if len(name) > MAX_NAME_LENGTH:
+        return f"is {len(name)} characters long; at most {MAX_NAME_LENGTH}"
+    if _SAFE_NAME.fullmatch(name) is None:
+        bad = next(c for c in name if _SAFE_NAME.fullmatch(c) is None)
+        return f"holds {bad!r}; a name has only {NAME_CHARACTERS}"
+    if name.startswith("."):
+        return "must not start with a dot"
+    return None
+
+
+def read_bytes(path: str | Path, what: str = "file", limit: int = DEFAULT_TEXT_LIMIT) -> bytes:
+    """The bytes of a regular file of at most ``limit`` bytes.
 
     Raises :class:`InputError` naming the file for an empty path, a missing file, a folder,
-    a FIFO, socket or device, a file over the cap, and text that is not UTF-8.
+    a FIFO, socket or device, and a file over the cap.
     """
     path = _check_path(path, what)
     try:
@@ -68,6 +109,20 @@ def read_text(path: str | Path, what: str = "file", limit: int = DEFAULT_TEXT_LI
         raise InputError(f"{path}: cannot read {what} ({exc.strerror})") from None
     if len(data) > limit:
         raise InputError(f"{path}: larger than the {limit} bytes a {what} may have")
+    return data
+
+
+def read_text(path: str | Path, what: str = "file", limit: int = DEFAULT_TEXT_LIMIT) -> str:
+    """The UTF-8 text of a regular file of at most ``limit`` bytes (a leading BOM dropped).
+
+    Raises :class:`InputError` naming the file for everything :func:`read_bytes` refuses,
+    and for text that is not UTF-8.
+    """
+    return decode_text(read_bytes(path, what, limit), path)
+
+
+def decode_text(data: bytes, path: str | Path) -> str:
+    """``data`` read from ``path`` as UTF-8 (a leading BOM dropped), or :class:`InputError`."""
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:

@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from cable_env.inputs import InputError, name_problem, read_text
 from cable_env.sim.params import PlantParams, SensorParams
 from cable_env.sim.trajectories import TRAJECTORIES, Circle, Trajectory, make_trajectory
 from cable_env.sim.turbulence import Turbulence
@@ -80,6 +81,7 @@ MAX_STEPS = 1_000_000  # control steps per episode (duration / dt)
 # and far beyond what the winches of a 20 m frame reel in; only typos go faster.
 MAX_REFERENCE_SPEED = 10.0
 REFERENCE_SAMPLES = 200_000  # at most this many instants checked along the reference
+SCENARIO_FILE_LIMIT = 2**20  # bytes; a scenario file is a few hundred bytes of TOML
 
 
 class ScenarioError(ValueError):
@@ -104,8 +106,10 @@ class Scenario:
 
     def __post_init__(self) -> None:
         where = self.source
-        if not isinstance(self.name, str) or not self.name.strip():
-            raise ScenarioError(f"{where}: field 'name': must be a non-empty string")
+        # The name becomes part of file names (figures) and reports: a safe name only.
+        problem = name_problem(self.name)
+        if problem is not None:
+            raise ScenarioError(f"{where}: field 'name': {problem}")
         if self.split not in SPLITS:
             raise ScenarioError(
                 f"{where}: field 'split': must be one of {SPLITS}, got {self.split!r}"
@@ -580,21 +584,16 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Scena
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read a scenario TOML file; any problem raises :class:`ScenarioError` naming it."""
-    path = Path(path)
-    if path.is_dir():
-        raise ScenarioError(f"{path}: is a folder, not a scenario file")
-    if not path.exists():
-        raise ScenarioError(f"scenario file not found: {path}")
+    """Read a scenario TOML file; any problem raises :class:`ScenarioError` naming it.
+
+    The file is read through :func:`cable_env.inputs.read_text`: a FIFO, a device or a
+    file over :data:`SCENARIO_FILE_LIMIT` is refused before it is read, and a UTF-8
+    byte-order mark is dropped.
+    """
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read scenario file ({exc.strerror})") from None
-    except UnicodeDecodeError as exc:
-        raise ScenarioError(
-            f"{path}: not UTF-8 text (byte {exc.start} is {exc.object[exc.start]:#04x}); "
-            "scenario files are UTF-8 TOML"
-        ) from None
+        text = read_text(path, "scenario file", limit=SCENARIO_FILE_LIMIT)
+    except InputError as exc:
+        raise ScenarioError(str(exc)) from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -26,8 +26,15 @@ def _scenario_error(data: dict) -> str:
         ({"plant": {"substeps": 100_000_000}}, "plant.substeps", "at most 1000"),
         ({"duration": 0.005}, "plant.dt", "longer than the duration"),
         ({"plant": {"dt": 1e-7}}, "plant.dt", "at most 1000000"),
-        ({"name": ""}, "name", "non-empty"),
-        ({"name": "   "}, "name", "non-empty"),
+        ({"name": ""}, "name", "must not be empty"),
+        ({"name": "   "}, "name", "holds ' '"),
+        # A name is part of the figures' file names and of every report: a safe set only.
+        ({"name": "../../escaped"}, "name", "holds '/'"),
+        ({"name": "sub/dir"}, "name", "holds '/'"),
+        ({"name": ".hidden"}, "name", "must not start with a dot"),
+        ({"name": "evil|name\nrow"}, "name", "holds '|'"),
+        ({"name": "tab\tname"}, "name", "holds '\\t'"),
+        ({"name": "x" * 101}, "name", "at most 100"),
         ({"initial_offset": [float("nan"), 0.0, 0.0]}, "initial_offset", "finite"),
         ({"initial_offset": [0.0, float("inf"), 0.0]}, "initial_offset", "finite"),
         # 3 km/s on a 3 m circle: ω = 1000 rad/s.
