@@ -13,7 +13,7 @@ from gymnasium import spaces
 from cable_env.scenarios import DEFAULT_SCENARIO, Scenario, ScenarioLike
 from cable_env.sim import layout as L
 from cable_env.sim.params import PlantParams
-from cable_env.simulation import ScenarioPool, Simulation, info_from_row
+from cable_env.simulation import ScenarioPool, Simulation, info_from_row, real_actions
 from cable_env.task.observation import OBS_SIZE, observation_space, observation_table
 from cable_env.task.reward import TaskParams
 
@@ -54,7 +54,8 @@ class CableRobotEnv(gym.Env):
     tensions inside the env by the closed-form allocator (:mod:`cable_env.sim.allocation`)
     at the last measured position with the nominal plant.
 
-    Actions outside [−1, 1] are clipped. A NaN or infinite action raises ``ValueError``
+    Actions outside [−1, 1] are clipped, however large. A NaN or infinite action, or one
+    that is not real numbers (complex, ``None`` entries), raises ``ValueError``
     and leaves the state unchanged.
 
     ## Observation space
@@ -236,7 +237,7 @@ class CableRobotEnv(gym.Env):
         # This method runs at every step of every single-env rollout: keep it lean.
         if self._sim.encoded[0] is None:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(action, dtype=np.float64)
+        a = real_actions(action)
         if a.shape != self._action_shape:
             raise ValueError(f"action must have shape {self._action_shape}, got {a.shape}")
         obs = np.empty(_OBS_SHAPE, dtype=np.float32)

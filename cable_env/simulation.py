@@ -33,7 +33,7 @@ from cable_env.sim.turbulence import kaimal_amplitudes, kaimal_series
 from cable_env.task.reward import TaskParams
 from cable_env.task.step import reset, step_parallel, step_serial
 
-__all__ = ["ACTION_MODES", "EncodedScenario", "ScenarioPool", "Simulation"]
+__all__ = ["ACTION_MODES", "EncodedScenario", "ScenarioPool", "Simulation", "real_actions"]
 
 ACTION_MODES = ("tension", "wrench")
 NOISE_CHUNK = 100  # control steps of noise drawn at once per robot
@@ -152,6 +152,30 @@ class ScenarioPool:
             else self.entries[int(rng.integers(len(self.entries)))]
         )
         return entry.sample(rng)
+
+
+def real_actions(action: object) -> np.ndarray:
+    """``action`` as float64, refused unless it holds real numbers.
+
+    A complex action would lose its imaginary part with only a warning, and an object
+    array (``None`` entries) would become NaN: both are refused naming what they hold.
+    Size is not checked here: a huge finite action is clipped by the step like any
+    action beyond [−1, 1].
+
+    Raises:
+        ValueError: complex, object, string or other non-numeric entries.
+    """
+    a = np.asarray(action)
+    if a.dtype.kind not in "fiub":
+        if a.dtype.kind == "c":
+            what = f"complex numbers ({a.dtype})"
+        elif a.dtype.kind == "O":
+            kinds = sorted({type(v).__name__ for v in a.ravel().tolist()})
+            what = f"Python objects ({', '.join(kinds)})"
+        else:
+            what = f"{a.dtype} entries"
+        raise ValueError(f"action holds {what}; actions must be real numbers")
+    return a.astype(np.float64, copy=False)
 
 
 class Simulation:

@@ -14,7 +14,7 @@ from cable_env.env import action_space
 from cable_env.scenarios import DEFAULT_SCENARIO, Scenario, ScenarioLike
 from cable_env.sim import layout as L
 from cable_env.sim.params import PlantParams
-from cable_env.simulation import ScenarioPool, Simulation, info_from_rows
+from cable_env.simulation import ScenarioPool, Simulation, info_from_rows, real_actions
 from cable_env.task.observation import OBS_SIZE, observation_space
 from cable_env.task.reward import TaskParams
 
@@ -170,7 +170,7 @@ class CableRobotVectorEnv(VectorEnv):
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         if self._sim.encoded[0] is None:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(actions, dtype=np.float64)
+        a = real_actions(actions)
         if a.shape != self._action_shape:
             raise ValueError(f"actions must have shape {self._action_shape}, got {a.shape}")
         if not np.isfinite(a).all():

@@ -95,6 +95,31 @@ def test_out_of_range_actions_are_clipped():
     np.testing.assert_allclose(ra[4]["tensions_cmd"], [250.0, 5.0, 250.0, 66.25])
 
 
+def test_huge_finite_actions_are_clipped_and_complex_ones_refused():
+    from cable_env.vector_env import CableRobotVectorEnv
+
+    env = gym.make("CableRobot-v0").unwrapped
+    envs = CableRobotVectorEnv(2)
+    env.reset(seed=0)
+    envs.reset(seed=[0, 1])
+    # 1e300 is finite: clipped like 5.0, never refused as non-finite.
+    info = env.step(np.array([1e300, -1e300, 1e308, 0.0]))[4]
+    np.testing.assert_allclose(info["tensions_cmd"][:3], [250.0, 5.0, 250.0])
+    assert info["saturated"]
+    info = envs.step(np.full((2, 4), -1e300))[4]
+    np.testing.assert_allclose(info["tensions_cmd"], 5.0)
+    assert info["saturated"].all()
+    before = env._sim.state.copy()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no ComplexWarning: the action is refused
+        for step, bad in ((env.step, np.full(4, 0.5 + 1j)), (envs.step, np.full((2, 4), 1j))):
+            with pytest.raises(ValueError, match=r"^action holds complex numbers"):
+                step(bad)
+        with pytest.raises(ValueError, match=r"Python objects \(NoneType\)"):
+            env.step(np.array([None] * 4))
+    np.testing.assert_array_equal(env._sim.state, before)
+
+
 def test_non_finite_action_raises_and_changes_nothing():
     env = gym.make("CableRobot-v0").unwrapped
     env.reset(seed=0)
