@@ -399,3 +399,27 @@ def test_one_seed_is_enough_to_evaluate(write_toml):
     assert result.episodes == 1
     assert len(result.scenario("still-centre").per_seed["rmse_m"]) == 1
     assert result.overall["rmse_m"]["std"] == 0.0
+
+
+def test_a_blow_up_at_the_first_step_scores_the_failure_bound_not_perfect_tracking(write_toml):
+    from baselines import make_policy
+
+    # 1e100 m/s: the state is not finite after the first step; it used to score
+    # RMSE 0 and max error 0, the error at reset of a start on the reference.
+    path = write_toml(HOVER.format(name="storm", base=1e100))
+    done = rollout(make_policy("msmc", params=P, dt=DT), str(path), seeds=[0])
+    m = done.metrics[0]
+    assert m["failure_rate"] == 1.0
+    assert m["rmse_m"] == pytest.approx(2.0) and m["max_error_m"] == pytest.approx(2.0)
+
+
+def test_a_wind_whose_force_overflows_is_one_error_naming_scenario_and_file(write_toml):
+    import warnings
+
+    from baselines import make_policy
+
+    path = write_toml(HOVER.format(name="absurd", base=1e300), name="absurd.toml")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # it used to end in numpy overflow warnings
+        with pytest.raises(ValueError, match=r"^scenario 'absurd' \(.*absurd\.toml\) seed 0: "):
+            evaluate(make_policy("msmc", params=P, dt=DT), [str(path)], seeds=[0])

@@ -241,11 +241,22 @@ def test_a_blown_up_episode_is_scored_as_a_failure_holding_its_last_finite_error
     assert m["max_error_m"] == pytest.approx(0.7)
 
 
-def test_a_blow_up_at_the_first_step_holds_the_error_at_reset():
+def test_a_blow_up_at_the_first_step_holds_the_failure_bound_never_0():
     err = np.full((K, 3), np.nan)
+    # Along the error at reset, lengthened to the failure bound (2 m).
     tr = trace(error=err, initial_error=np.array([0.0, 0.3, 0.4]))
     m = episode_metrics(tr)
-    assert m["rmse_m"] == pytest.approx(0.5) and m["failure_rate"] == 1.0
+    assert m["rmse_m"] == pytest.approx(2.0) and m["failure_rate"] == 1.0
+    assert m["rmse_y_m"] == pytest.approx(2.0 * 0.6) and m["rmse_z_m"] == pytest.approx(1.6)
+    # A start on the reference (error 0 at reset): still the bound, never perfect tracking.
+    m = episode_metrics(trace(error=err, initial_error=np.zeros(3)))
+    assert m["rmse_m"] == pytest.approx(2.0) and m["max_error_m"] == pytest.approx(2.0)
+    assert m["rmse_x_m"] == pytest.approx(2.0 / np.sqrt(3.0))
+    # A start beyond the bound keeps its own error; another env bound is followed.
+    m = episode_metrics(trace(error=err, initial_error=np.array([0.0, 3.0, 4.0])))
+    assert m["rmse_m"] == pytest.approx(5.0)
+    m = episode_metrics(trace(error=err, initial_error=np.zeros(3), error_bound=0.5))
+    assert m["rmse_m"] == pytest.approx(0.5)
     finite = trace()
     assert finite_trace(finite) is finite  # nothing to replace: the same trace
     with pytest.raises(ValueError, match="initial_error"):

@@ -21,6 +21,7 @@ The audit assigns each scenario its track, from the physics and never by hand:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -94,6 +95,19 @@ def assign_track(per_seed: Sequence[SeedAudit], initial_offset_m: float) -> str:
     return tracking
 
 
+def _check_force(spec: ScenarioLike, seed: int, force: np.ndarray, wind: np.ndarray) -> None:
+    """Refuse a wind whose force on the payload overflows (no plant can be simulated in it)."""
+    if np.isfinite(force).all():
+        return
+    with np.errstate(over="ignore", invalid="ignore"):
+        speed = float(np.nanmax(np.abs(wind))) if np.isfinite(wind).any() else math.inf
+    raise ValueError(
+        f"scenario {spec.name!r} ({spec.source}) seed {seed}: the wind force on the payload "
+        f"is not a finite number (wind speeds up to {speed:.3g} m/s); no episode can be "
+        "simulated in it"
+    )
+
+
 def audit_scenario(spec: ScenarioLike, seeds: Sequence[int]) -> ScenarioAudit:
     """Audit ``spec`` (a scenario or a generator, resolved by the caller) on ``seeds``.
 
@@ -102,7 +116,8 @@ def audit_scenario(spec: ScenarioLike, seeds: Sequence[int]) -> ScenarioAudit:
 
     Raises:
         TypeError: ``spec`` is not a scenario object.
-        ValueError: no seeds, a negative or duplicate seed.
+        ValueError: no seeds, a negative or duplicate seed, or a wind whose force on the
+            payload is not finite (naming the scenario and its file).
     """
     if not isinstance(spec, (Scenario, RandomGustScenarios)):
         raise TypeError(
@@ -116,7 +131,9 @@ def audit_scenario(spec: ScenarioLike, seeds: Sequence[int]) -> ScenarioAudit:
     offsets = []
     for i, (seed, sc) in enumerate(zip(seeds, drawn, strict=True)):
         k = np.arange(1, sc.steps + 1)
-        q_d, force = reference_wrench(sc, k * sc.plant.dt, winds[i, 1 : sc.steps + 1])
+        with np.errstate(over="ignore", invalid="ignore"):  # an overflow is refused below
+            q_d, force = reference_wrench(sc, k * sc.plant.dt, winds[i, 1 : sc.steps + 1])
+        _check_force(spec, int(seed), force, winds[i])
         margin = capacity_margin(q_d, force, sc.plant)
         per_seed.append(
             SeedAudit(

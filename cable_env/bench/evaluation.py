@@ -190,6 +190,7 @@ def _rollout(
             tension_max=p.tension_max,
             total_steps=envs.scenarios[i].steps,
             initial_error=initial_error[i],
+            error_bound=envs.task.max_error,
         )
         if margins is not None:
             trace = replace(trace, reference_margin=margins[i])

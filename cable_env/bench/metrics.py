@@ -9,9 +9,13 @@ early costs more than failing late and never less than tracking badly to the end
 tension, feasibility and energy metrics cover the steps actually taken.
 
 A numerical blow-up is scored the same way, where it arises: :func:`finite_trace`
-replaces every non-finite sample by the last finite one (the error at reset before the
-first) and marks the episode failed, so the metrics of an exploded episode are finite
-and it counts as a failure.
+replaces every non-finite sample by the last finite one and marks the episode failed, so
+the metrics of an exploded episode are finite and it counts as a failure. An episode
+that blows up at its first step has no finite error of its own: it is held at the
+failure bound (``error_bound``, the 2 m at which the env terminates; the env's
+``info["error_m"]`` reports a non-finite state as that bound too), never at the error at
+reset, which is 0 for a start on the reference and would score the blow-up as perfect
+tracking.
 
 Feasibility is split in two, because they answer different questions:
 
@@ -40,6 +44,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from cable_env.task.reward import TaskParams
+
 __all__ = [
     "HF_CUTOFF_HZ",
     "METRICS",
@@ -49,6 +55,7 @@ __all__ = [
     "Episode",
     "EpisodeTrace",
     "Metric",
+    "Range",
     "aggregate",
     "check_finite",
     "episode_metrics",
@@ -62,6 +69,7 @@ SETTLING_BAND_M = 0.05  # settled (reached) once ‖e‖ stays within 5 cm to th
 RECOVERY_BAND_M = 0.10  # survival: beyond 10 cm counts as lost, back within as recovered
 HF_CUTOFF_HZ = 5.0  # tension power above this counts as chattering
 SATURATION_TOL_N = 1e-6
+DEFAULT_ERROR_BOUND = TaskParams().max_error  # m, the env's failure bound
 
 
 @dataclass(frozen=True, eq=False)  # arrays: compared by identity
@@ -82,7 +90,9 @@ class EpisodeTrace:
     tension_min: float  # the plant's bounds, N
     tension_max: float  # N
     total_steps: int = 0  # the scenario's length in steps (0: the steps taken)
-    initial_error: np.ndarray | None = None  # (3,) error at reset, m (held if step 1 blew up)
+    initial_error: np.ndarray | None = None  # (3,) error at reset, m (its direction is
+    # held, at the failure bound, if step 1 blew up)
+    error_bound: float = DEFAULT_ERROR_BOUND  # m, the error at which the env terminates
 
 
 def settling_time(err_norm: np.ndarray, dt: float, band: float = SETTLING_BAND_M) -> float:
@@ -171,13 +181,24 @@ def _forward_filled(x: np.ndarray, first: np.ndarray) -> tuple[np.ndarray, bool]
     return padded[last_good + 1], True
 
 
+def _at_least(error: np.ndarray, bound: float) -> np.ndarray:
+    """``error`` lengthened to norm ``bound`` if shorter (along (1, 1, 1) if it is 0)."""
+    norm = float(np.linalg.norm(error))
+    if norm >= bound:
+        return error
+    if norm == 0.0:
+        return np.full(3, bound / math.sqrt(3.0))
+    return error * (bound / norm)
+
+
 def finite_trace(tr: EpisodeTrace) -> EpisodeTrace:
     """``tr`` with every non-finite sample replaced by the last finite one.
 
     A blown-up episode (the state or the tensions went to inf or NaN) is marked failed:
     from the blow-up on it holds its last finite error, as a failed episode does. Before
-    the first finite sample the error at reset (``initial_error``), zero velocity error,
-    zero cable rates and the command in force before the first step are held.
+    the first finite sample the failure bound (``error_bound``, along the error at reset,
+    ``initial_error``, or along (1, 1, 1) when that is 0), zero velocity error, zero
+    cable rates and the command in force before the first step are held.
 
     Raises:
         ValueError: a blow-up at the first step of a trace without ``initial_error``.
@@ -187,6 +208,8 @@ def finite_trace(tr: EpisodeTrace) -> EpisodeTrace:
         if len(tr.error) and not np.isfinite(tr.error[0]).all():
             raise ValueError("the first step is not finite and the trace has no initial_error")
         first_error = np.zeros(3)
+    else:
+        first_error = _at_least(np.asarray(first_error, dtype=float), tr.error_bound)
     fields = {
         "error": first_error,
         "velocity_error": np.zeros(3),
@@ -238,6 +261,32 @@ REPORTS = ("console", "markdown", "csv")  # the views a metric can ask to appear
 
 
 @dataclass(frozen=True)
+class Range:
+    """The values a metric can take; a results file (``--merge``) is checked against it."""
+
+    low: float = 0.0
+    high: float = math.inf
+    low_open: bool = False  # ``low`` itself excluded
+
+    def contains(self, x: float) -> bool:
+        return (x > self.low if self.low_open else x >= self.low) and x <= self.high
+
+    def __str__(self) -> str:
+        if self.high < math.inf:
+            return f"in [{self.low:g}, {self.high:g}]"
+        if self.low == -math.inf:
+            return "finite"
+        return f"{'>' if self.low_open else '≥'} {self.low:g}"
+
+
+NON_NEGATIVE = Range()
+# A ratio to msmc is taken of it (a geometric mean of logs): 0 is no episode's value.
+POSITIVE = Range(low_open=True)
+FRACTION = Range(0.0, 1.0)
+REAL = Range(-math.inf)
+
+
+@dataclass(frozen=True)
 class Metric:
     """One per-episode metric: everything the evaluator and every report know of it.
 
@@ -258,6 +307,7 @@ class Metric:
     fmt: str = ".3f"  # format of a displayed value (Markdown)
     better: str | None = "lower"  # "lower", "higher" or None (a property, not a score)
     reports: frozenset[str] = frozenset()
+    valid: Range = NON_NEGATIVE  # the values an episode can have
 
     def __post_init__(self) -> None:
         if self.better not in ("lower", "higher", None):
@@ -298,7 +348,7 @@ METRICS: dict[str, Metric] = {
     m.key: m
     for m in (
         Metric("rmse_m", "m", "RMS of ‖q − q_d‖", lambda e: _rms(e.norm),
-               label="RMSE", fmt=".1f", reports=_CONSOLE_MD_CSV, **_MM),
+               label="RMSE", fmt=".1f", reports=_CONSOLE_MD_CSV, valid=POSITIVE, **_MM),
         Metric("rmse_x_m", "m", "RMS of the x error", lambda e: _rms(e.error[:, 0]),
                label="RMSE x", **_MM),
         Metric("rmse_y_m", "m", "RMS of the y error", lambda e: _rms(e.error[:, 1]),
@@ -331,30 +381,31 @@ METRICS: dict[str, Metric] = {
         Metric("tension_tv_n_per_s", "N/s", "Σ_k Σ_cables |ΔT_cmd| / duration (chattering)",
                lambda e: float(np.abs(np.diff(e.cmd, axis=0)).sum() / e.duration),
                label="TV", title="Tension total variation", fmt=".0f",
-               reports=_CONSOLE_MD_CSV),
+               reports=_CONSOLE_MD_CSV, valid=POSITIVE),
         Metric("tension_hf_fraction", "1", f"share of commanded-tension power above "
                f"{HF_CUTOFF_HZ} Hz", lambda e: high_frequency_fraction(e.trace.tensions_cmd, e.dt),
-               label=f"HF >{HF_CUTOFF_HZ:g} Hz", reports=_CONSOLE),
+               label=f"HF >{HF_CUTOFF_HZ:g} Hz", reports=_CONSOLE, valid=FRACTION),
         Metric("tension_min_n", "N", "smallest applied tension",
                lambda e: float(e.trace.tensions.min()), label="min tension", better=None),
         Metric("tension_max_n", "N", "largest applied tension",
                lambda e: float(e.trace.tensions.max()), label="max tension", better=None),
         Metric("saturation_fraction", "1", "share of tension commands at a bound",
-               lambda e: float(e.at_bound.mean()), label="at a bound"),
+               lambda e: float(e.at_bound.mean()), label="at a bound", valid=FRACTION),
         Metric("infeasible_fraction", "1", "share of steps whose reference wrench margin is "
                "< 0 (physics)", lambda e: float(np.mean(~(e.margin[: e.lived] >= 0.0))),
-               label="infeasible", better=None, reports=_CONSOLE),
+               label="infeasible", better=None, reports=_CONSOLE, valid=FRACTION),
         Metric("clipped_fraction", "1", "share of steps the controller's demand was clipped "
                "(saturated)", lambda e: float(np.mean(np.asarray(e.trace.saturated, dtype=bool))),
-               label="clipped", reports=_CONSOLE),
+               label="clipped", reports=_CONSOLE, valid=FRACTION),
         Metric("cable_energy_j", "J", "∫ Σ_k |T_k L̇_k| dt",
                lambda e: float(np.abs(e.trace.tensions * e.trace.length_rates).sum() * e.dt),
                label="cable energy"),
         Metric("failure_rate", "1", "episode terminated early (left the frame, fell, strayed "
                "2 m, blew up)", lambda e: float(e.trace.failed),
-               label="failures", title="Failure rate", fmt=".2f", reports=_CONSOLE_MD),
+               label="failures", title="Failure rate", fmt=".2f", reports=_CONSOLE_MD,
+               valid=FRACTION),
         Metric("return", "1", "sum of rewards", lambda e: float(e.trace.rewards.sum()),
-               label="return", better="higher"),
+               label="return", better="higher", valid=REAL),
     )
 }  # fmt: skip
 
