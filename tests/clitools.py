@@ -71,6 +71,70 @@ class Recorder:
 class PrivilegedRecorder(Recorder):
     privileged = True
     seen = []
+
+class NameRaises(_Fixed):
+    def __init__(self, params, dt):
+        super().__init__(params, dt, 0.0)
+    @property
+    def name(self):
+        raise RuntimeError("no name today")
+
+class PrepareRaises(_Fixed):
+    privileged = True
+    def __init__(self, params, dt, true_params):
+        super().__init__(params, dt, 0.0)
+    def prepare(self, scenario, seeds, plants=None):
+        raise KeyError("wind preview")
+
+class _RaisesAt(_Fixed):
+    """Predicts 0 until its ``at``-th call, then raises what ``fail`` makes."""
+    at = 1
+    def __init__(self, params, dt):
+        super().__init__(params, dt, 0.0)
+        self.calls = 0
+    def predict(self, obs, deterministic=True, episode_start=None, info=None):
+        self.calls += 1
+        if self.calls >= self.at:
+            self.fail()
+        return super().predict(obs)
+
+class GroupRaises(_RaisesAt):
+    def fail(self):
+        raise BaseExceptionGroup("several", [GeneratorExit(), ValueError("bad gain")])
+
+class GeneratorExitRaises(_RaisesAt):
+    def fail(self):
+        raise GeneratorExit
+
+class MemoryErrorRaises(_RaisesAt):
+    def fail(self):
+        raise MemoryError
+
+class ExitsAt50(_RaisesAt):
+    at = 50
+    def __init__(self, params, dt):
+        super().__init__(params, dt)
+        self.inner = make_policy("msmc", params=params, dt=dt)  # alive until step 50
+    def reset(self, num_envs=None):
+        self.inner.reset(num_envs)
+    def predict(self, obs, deterministic=True, episode_start=None, info=None):
+        super().predict(obs)
+        return self.inner.predict(obs, episode_start=episode_start)
+    def fail(self):
+        import sys
+        sys.exit(0)
+
+def none_actions(params, dt):
+    return _Fixed(params, dt, None)
+
+def complex_actions(params, dt):
+    return _Fixed(params, dt, 0.5 + 1j)
+
+def huge_actions(params, dt):
+    return _Fixed(params, dt, 1e300)
+
+def calls_the_registry(params, dt):
+    return make_policy("no-such-policy", params=params, dt=dt)
 '''
 
 

@@ -141,3 +141,102 @@ def test_sb3_style_returns_and_checked_names(tmp_path):
     assert f"{path}:SB3Style" not in policy_names()  # named on the command line, not registered
     with pytest.raises(ValueError, match="has no 'Absent'"):
         load_user_factory(f"{path}:Absent")
+
+
+# ------------------------------------------------- whatever a user's code does: one line
+SHORT_SCENARIO = 'name = "short"\nduration = 1.0\n[wind]\nbase = 3.0\n'
+
+
+@pytest.mark.parametrize(
+    ("attr", "needle"),
+    [
+        ("NameRaises", "reading its name failed: RuntimeError: no name today (mine.py:"),
+        ("PrepareRaises", "prepare() failed: KeyError: 'wind preview' (mine.py:"),
+        ("GroupRaises", "predict() failed: BaseExceptionGroup of 2, first GeneratorExit"),
+        ("GeneratorExitRaises", "predict() failed: GeneratorExit (mine.py:"),
+        ("MemoryErrorRaises", "predict() failed: MemoryError: out of memory (mine.py:"),
+        # sys.exit() at step 50 is not a clean end of the run (it used to exit 0, silently)
+        ("ExitsAt50", "predict() failed: it called sys.exit(0) (mine.py:"),
+        ("none_actions", "holds Python objects (NoneType)"),
+        ("complex_actions", "holds complex numbers (complex128)"),
+        # the user's line that called the registry, not the registry's own file
+        ("calls_the_registry", "unknown policy 'no-such-policy'"),
+    ],
+)
+def test_whatever_a_user_policy_raises_is_one_error_line(tmp_path, capsys, attr, needle):
+    (tmp_path / "mine.py").write_text(USER_MODULE)
+    (tmp_path / "short.toml").write_text(SHORT_SCENARIO)
+    out = tmp_path / "out.json"
+    status, _, stderr = evaluate_in_process(
+        capsys, "--policy", f"{tmp_path / 'mine.py'}:{attr}", "--scenario-file",
+        str(tmp_path / "short.toml"), "--seeds", "0", "--json", str(out),
+    )  # fmt: skip
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert status == 2 and len(lines) == 1 and lines[0].startswith("error: "), stderr
+    assert needle in lines[0], lines[0]
+    assert "registry.py" not in lines[0] and "<frozen" not in lines[0]
+    if attr == "calls_the_registry":
+        assert "(mine.py:" in lines[0]
+    assert not out.exists()
+
+
+def test_a_syntax_error_names_the_users_file_and_line(tmp_path):
+    (tmp_path / "broken.py").write_text("import numpy\n\ndef make(params, dt:\n    pass\n")
+    line = one_error_line(run(EVALUATE, "--policy", "broken.py:make", cwd=tmp_path))
+    assert "SyntaxError" in line and "(broken.py:3)" in line, line
+    assert "<frozen" not in line and "importlib" not in line
+
+
+def test_a_policy_file_imports_the_modules_beside_it(tmp_path, capsys):
+    folder = tmp_path / "elsewhere"
+    folder.mkdir()
+    (folder / "helper_gains.py").write_text("VALUE = 0.25\n")
+    (folder / "pol.py").write_text(
+        "import numpy as np\nfrom helper_gains import VALUE\n\n"
+        "class Pol:\n"
+        "    def __init__(self, params, dt):\n        pass\n"
+        "    def reset(self, num_envs=None):\n        pass\n"
+        "    def predict(self, obs, deterministic=True, episode_start=None, info=None):\n"
+        "        return np.full((*np.shape(obs)[:-1], 4), VALUE)\n"
+    )
+    (tmp_path / "short.toml").write_text(SHORT_SCENARIO)
+    status, _, err = evaluate_in_process(
+        capsys, "--policy", f"{folder / 'pol.py'}:Pol", "--scenario-file",
+        str(tmp_path / "short.toml"), "--seeds", "0", "--json", str(tmp_path / "r.json"),
+    )  # fmt: skip
+    assert status == 0, err
+    doc = json.loads((tmp_path / "r.json").read_text())
+    # Its name in results holds no path: the file's name and the attribute.
+    assert doc["policy"] == "pol.py:Pol"
+    assert Path(doc["provenance"]["file"]) == (folder / "pol.py").resolve()
+
+
+def test_huge_finite_actions_are_clipped_and_odd_ones_refused_in_one_line(tmp_path):
+    from cable_env.bench.policies import make_policy
+    from cable_env.scenarios import get_scenario
+
+    path = tmp_path / "actions.py"
+    path.write_text(USER_MODULE)
+    spec = get_scenario("paper")
+    obs = np.zeros((2, 22), dtype=np.float32)
+    huge = make_policy(f"{path}:huge_actions", spec.nominal, spec.plant.dt).predict(obs)
+    # 1e300 overflowed the float32 cast to inf and was refused as non-finite; now it is
+    # kept finite and beyond 1, so the env clips it (and counts it as clipped).
+    assert huge.dtype == np.float32 and np.isfinite(huge).all() and (huge > 1).all()
+    for attr, needle in (("none_actions", "NoneType"), ("complex_actions", "complex")):
+        policy = make_policy(f"{path}:{attr}", spec.nominal, spec.plant.dt)
+        with pytest.raises(ValueError, match=needle) as info:
+            policy.predict(obs)
+        assert "non-finite" not in str(info.value) and "\n" not in str(info.value)
+
+
+def test_policy_names_hold_no_path():
+    from cable_env.bench.policies import policy_name
+
+    assert policy_name("msmc") == "msmc"
+    assert policy_name("mypkg.controllers:make_controller") == "mypkg.controllers:make_controller"
+    assert policy_name("some/where/mine.py:make") == "mine.py:make"
+    assert policy_name("/abs/ctrl.py:Outer.inner") == "ctrl.py:Outer.inner"
+    for bad in ("my file.py:make", "mine.py:ma|ke", "x:" + "a" * 200):
+        with pytest.raises(ValueError, match="policy name"):
+            policy_name(bad)

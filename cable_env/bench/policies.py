@@ -28,17 +28,22 @@ The entry point's own name is a label for messages (the project uses ``baselines
     mypkg = "mypkg.policies:registered_policies"
 
 with ``def registered_policies(): return {"my-controller": MyController}``. Policy names
-are unique across all entry points and never contain ``:``. The providers are loaded on
-the first question asked of the registry, not by ``import cable_env``.
+are unique across all entry points, never contain ``:`` and are safe names
+(:func:`cable_env.inputs.name_problem`: letters, digits and ``-_.@``). The providers are
+loaded on the first question asked of the registry, not by ``import cable_env``.
 
 **A user's controller given on the command line** is ``package.module:attribute`` (or
-``path/to/file.py:attribute``), following the same protocol.
+``path/to/file.py:attribute``), following the same protocol. Its name in results is the
+spec itself, or for a file the file's name and the attribute (``file.py:attribute``):
+a policy's name never holds a path (:func:`policy_name`). A file's own folder is
+importable from it, as it is for ``python file.py``.
 
 Only a privileged policy is handed the env's ``info`` (true wind and state); every other
 user policy gets ``info=None``, as the built-in controllers read nothing from it.
 :class:`UserPolicy` enforces that and checks every action (shape, finiteness), so a
 broken controller ends the run with one error line naming it, not a traceback from deep
-inside the simulator.
+inside the simulator. Whatever the user's code raises (``sys.exit()``, ``GeneratorExit``,
+an exception group) is such an error line; only a Ctrl-C stays an interrupt.
 """
 
 from __future__ import annotations
@@ -59,7 +64,9 @@ from typing import Any
 import numpy as np
 
 from cable_env.bench.provenance import git_sha
+from cable_env.inputs import name_problem
 from cable_env.sim.params import PlantParams
+from cable_env.simulation import real_actions
 
 __all__ = [
     "GROUP",
@@ -69,6 +76,7 @@ __all__ = [
     "learned_names",
     "load_user_factory",
     "make_policy",
+    "policy_name",
     "policy_names",
     "policy_provenance",
     "preset_names",
@@ -78,6 +86,8 @@ __all__ = [
 GROUP = "cable_env.policies"  # the entry-point group of the registry
 _OWN_PACKAGES = ("baselines.", "agents.")  # this project's providers, listed first
 ACTION_SIZE = 4  # normalised tension commands, one per cable
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+MAX_SHOWN_NAME = 200  # characters of a controller's own ``name`` kept in its provenance
 
 
 @dataclass(frozen=True)
@@ -104,6 +114,29 @@ class PolicySpec:
 def is_user_policy(name: str) -> bool:
     """Whether ``name`` names a user's controller (``module:attribute``)."""
     return ":" in name
+
+
+def _is_file_module(module: str) -> bool:
+    return module.endswith(".py") or os.sep in module or "/" in module
+
+
+def policy_name(spec: str) -> str:
+    """The name results give the policy ``spec``: a registered name, or a user's
+    ``module:attribute``, with a file's folders left out (``path/to/f.py:make`` is
+    ``f.py:make``; its provenance keeps the path).
+
+    Raises:
+        ValueError: the name is not a safe name (:func:`cable_env.inputs.name_problem`).
+    """
+    name = spec
+    if is_user_policy(spec):
+        module, _, attr = spec.rpartition(":")
+        if _is_file_module(module):
+            name = f"{Path(module).name}:{attr}"
+    problem = name_problem(name)
+    if problem is not None:
+        raise ValueError(f"policy name {name!r} (of {spec!r}) {problem}")
+    return name
 
 
 @functools.cache  # the entry points are read once per process
@@ -139,6 +172,8 @@ def registered() -> dict[str, PolicySpec]:
         for name, value in provided.items():
             if not isinstance(name, str) or not name or is_user_policy(name):
                 raise ValueError(f"{where}: {name!r} is not a policy name (no ':' in it)")
+            if name_problem(name) is not None:
+                raise ValueError(f"{where}: policy name {name!r} {name_problem(name)}")
             if name in specs:
                 raise ValueError(f"{where}: policy {name!r} is registered by {origin[name]} too")
             specs[name] = _as_spec(name, value, entry.value, where)
@@ -206,8 +241,9 @@ def make_policy(
             raise ValueError(
                 f"--model is for learned policies ({', '.join(learned_names())}), not {name!r}"
             )
+        shown = policy_name(name)
         factory = load_user_factory(name)
-        return _build_user_policy(factory, name, name, params, dt, true_params)
+        return _build_user_policy(factory, name, shown, params, dt, true_params)
     specs = registered()
     if name not in specs:
         raise ValueError(f"unknown policy {name!r}; available: {', '.join(specs)}")
@@ -231,7 +267,7 @@ def _split(spec: str) -> tuple[str, str]:
 
 def _import(module: str) -> Any:
     """Import a dotted module name, or a Python file given by its path."""
-    if module.endswith(".py") or os.sep in module or "/" in module:
+    if _is_file_module(module):
         path = Path(module).expanduser().resolve()
         if not path.is_file():
             raise ValueError(f"user policy: no such file {module}")
@@ -241,13 +277,16 @@ def _import(module: str) -> Any:
         loader_spec = importlib.util.spec_from_file_location(name, path)
         if loader_spec is None or loader_spec.loader is None:
             raise ValueError(f"user policy: cannot load {module} as a Python module")
+        # As for ``python file.py``: the modules beside the file are importable from it.
+        if str(path.parent) not in sys.path:
+            sys.path.insert(0, str(path.parent))
         mod = importlib.util.module_from_spec(loader_spec)
         sys.modules[name] = mod
         try:
-            loader_spec.loader.exec_module(mod)
-        except Exception as exc:
+            _guarded(f"user policy: importing {module}", loader_spec.loader.exec_module, mod)
+        except BaseException:
             del sys.modules[name]
-            raise ValueError(f"user policy: importing {module} failed: {_describe(exc)}") from None
+            raise
         return mod
     # As with ``python -m``, a package in the working directory is importable.
     if os.getcwd() not in sys.path:
@@ -258,15 +297,70 @@ def _import(module: str) -> Any:
         if exc.name and module.startswith(exc.name):
             raise ValueError(f"user policy: no module named {exc.name!r}") from None
         raise ValueError(f"user policy: importing {module} failed: {_describe(exc)}") from None
-    except Exception as exc:
+    except KeyboardInterrupt:
+        raise
+    except BaseException as exc:
         raise ValueError(f"user policy: importing {module} failed: {_describe(exc)}") from None
 
 
+def _guarded(what: str, call: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+    """``call(*args, **kwargs)`` of a user's code; whatever it raises is one ValueError
+    ``what failed: ...``, except a Ctrl-C (alone or inside an exception group), which
+    stays a :class:`KeyboardInterrupt`."""
+    try:
+        return call(*args, **kwargs)
+    except KeyboardInterrupt:
+        raise
+    except BaseException as exc:
+        if isinstance(exc, BaseExceptionGroup) and exc.subgroup(KeyboardInterrupt):
+            raise KeyboardInterrupt from None
+        raise ValueError(f"{what} failed: {_describe(exc)}") from None
+
+
+# Where the interpreter, installed packages and this project's packages live: a frame
+# there is not the user's code (a frame in the project's registry or in importlib).
+def _library_folders() -> tuple[str, ...]:
+    import sysconfig
+
+    folders = {sysconfig.get_paths()[k] for k in ("stdlib", "platstdlib", "purelib", "platlib")}
+    for package in ("cable_env", "baselines", "agents"):
+        found = importlib.util.find_spec(package)
+        if found is not None:
+            folders.update(found.submodule_search_locations or ())
+    return tuple(str(Path(f).resolve()) + os.sep for f in folders)
+
+
+def _user_frame(frames: traceback.StackSummary) -> traceback.FrameSummary | None:
+    """The innermost frame in a user's file, else the innermost frame of a real file."""
+    files = [f for f in frames if not f.filename.startswith("<")]  # <frozen importlib...>
+    library = _library_folders()
+    for frame in reversed(files):
+        if not str(Path(frame.filename).resolve()).startswith(library):
+            return frame
+    return (files or list(frames) or [None])[-1]
+
+
 def _describe(exc: BaseException) -> str:
-    """``Type: message (file:line)`` of the innermost frame: where a user's code broke."""
-    frames = traceback.extract_tb(exc.__traceback__)
-    where = f" ({Path(frames[-1].filename).name}:{frames[-1].lineno})" if frames else ""
-    return f"{type(exc).__name__}: {exc}{where}"
+    """``Type: message (file:line)`` where a user's code broke.
+
+    The place is the innermost frame in a user's file (not the project's registry, nor
+    importlib's frames); a syntax error names its own file and line. An exception without
+    a message is named by its type (``MemoryError``, ``GeneratorExit``), a group by its
+    first exception, ``sys.exit(n)`` as such.
+    """
+    if isinstance(exc, SyntaxError) and exc.filename:
+        return f"{type(exc).__name__}: {exc.msg} ({Path(exc.filename).name}:{exc.lineno})"
+    frame = _user_frame(traceback.extract_tb(exc.__traceback__))
+    where = f" ({Path(frame.filename).name}:{frame.lineno})" if frame is not None else ""
+    if isinstance(exc, SystemExit):
+        return f"it called sys.exit({exc.code!r}){where}"
+    if isinstance(exc, BaseExceptionGroup) and exc.exceptions:
+        first = exc.exceptions[0]
+        return f"{type(exc).__name__} of {len(exc.exceptions)}, first {_describe(first)}"
+    message = " ".join(str(exc).split())
+    if not message and isinstance(exc, MemoryError):
+        message = "out of memory"
+    return f"{type(exc).__name__}: {message}{where}" if message else f"{type(exc).__name__}{where}"
 
 
 def load_user_factory(spec: str) -> Any:
@@ -326,21 +420,34 @@ class UserPolicy:
         self.inner = inner
         self.name = name
         self.privileged = privileged
-        self.provenance = {**provenance, "name": str(getattr(inner, "name", name))}
+        own = _guarded(f"user policy {name!r}: reading its name", getattr, inner, "name", name)
+        self.provenance = {**provenance, "name": str(own)[:MAX_SHOWN_NAME]}
 
     def __getattr__(self, attr: str) -> Any:
         # Optional extras the evaluator reads when present (``last_feasible``, hooks).
         if attr == "inner":
             raise AttributeError(attr)
-        return getattr(self.inner, attr)
+        try:
+            return getattr(self.inner, attr)
+        except AttributeError:
+            raise
+        except KeyboardInterrupt:
+            raise
+        except BaseException as exc:
+            raise ValueError(
+                f"user policy {self.name!r}: reading .{attr} failed: {_describe(exc)}"
+            ) from None
 
     def reset(self, num_envs: int | None = None) -> None:
-        try:
-            self.inner.reset(num_envs)
-        except Exception as exc:
-            raise ValueError(
-                f"user policy {self.name!r}: reset() raised {_describe(exc)}"
-            ) from None
+        _guarded(f"user policy {self.name!r}: reset()", self.inner.reset, num_envs)
+
+    def prepare(self, scenario: Any, seeds: Any, plants: Any = None) -> None:
+        """A privileged policy's hook before the episodes (given the true plants)."""
+        prepare = getattr(self.inner, "prepare", None)
+        if callable(prepare):
+            _guarded(
+                f"user policy {self.name!r}: prepare()", prepare, scenario, seeds, plants=plants
+            )
 
     def predict(
         self,
@@ -350,26 +457,17 @@ class UserPolicy:
         info: dict[str, Any] | None = None,
     ) -> np.ndarray:
         obs = np.asarray(obs)
-        try:
-            action = self.inner.predict(
-                obs,
-                deterministic=deterministic,
-                episode_start=episode_start,
-                info=info if self.privileged else None,
-            )
-        except Exception as exc:
-            raise ValueError(
-                f"user policy {self.name!r}: predict() raised {_describe(exc)}"
-            ) from None
+        action = _guarded(
+            f"user policy {self.name!r}: predict()",
+            self.inner.predict,
+            obs,
+            deterministic=deterministic,
+            episode_start=episode_start,
+            info=info if self.privileged else None,
+        )
         if isinstance(action, tuple) and len(action) == 2:  # SB3's (action, state)
             action = action[0]
-        try:
-            action = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(
-                f"user policy {self.name!r}: predict() returned {type(action).__name__}, "
-                "not an array of tension actions"
-            ) from None
+        action = self._as_numbers(action)
         expected = (*obs.shape[:-1], ACTION_SIZE)
         if action.shape != expected:
             raise ValueError(
@@ -378,7 +476,20 @@ class UserPolicy:
             )
         if not np.isfinite(action).all():
             raise ValueError(f"user policy {self.name!r}: predict() returned non-finite actions")
-        return action.astype(np.float32)
+        # The env clips any action beyond [-1, 1]; clipping to float32's range first keeps
+        # a huge finite action (1e300) finite in the cast, so it is clipped, not refused.
+        return np.clip(action, -_FLOAT32_MAX, _FLOAT32_MAX).astype(np.float32)
+
+    def _as_numbers(self, action: Any) -> np.ndarray:
+        """``action`` as float64, or one error line saying what it holds instead."""
+        try:
+            return real_actions(action)
+        except ValueError as exc:  # complex, None entries, strings, ragged lists
+            reason = str(exc) if str(exc).startswith("action holds") else "not an array"
+            raise ValueError(
+                f"user policy {self.name!r}: predict() returned a {type(action).__name__}: "
+                f"{reason} (tension actions are real numbers)"
+            ) from None
 
 
 def _build_user_policy(
@@ -390,19 +501,18 @@ def _build_user_policy(
     true_params: PlantParams | None,
 ) -> UserPolicy:
     """Call a user's ``factory`` (its ``module:attribute`` is ``spec``) as policy ``name``."""
-    declared = bool(getattr(factory, "privileged", False))
-    try:
-        if declared:
-            if true_params is None:
-                raise ValueError(f"user policy {name!r} is privileged: it needs the true plant")
-            inner = factory(params, dt, true_params=true_params)
-        else:
-            inner = factory(params, dt)
-    except ValueError as exc:
-        if str(exc).startswith("user policy"):
-            raise
-        raise ValueError(f"user policy {name!r}: building it raised {_describe(exc)}") from None
-    except Exception as exc:
-        raise ValueError(f"user policy {name!r}: building it raised {_describe(exc)}") from None
-    privileged = declared or bool(getattr(inner, "privileged", False))
+    where = f"user policy {name!r}"
+    declared = _guarded(f"{where}: reading .privileged", _flag, factory)
+    if declared and true_params is None:
+        raise ValueError(f"{where} is privileged: it needs the true plant")
+    keywords = {"true_params": true_params} if declared else {}
+    inner = _guarded(f"{where}: building it", factory, params, dt, **keywords)
+    privileged = declared or _guarded(f"{where}: reading .privileged", _flag, inner)
     return UserPolicy(inner, name, privileged, dict(policy_provenance(spec)))
+
+
+def _flag(obj: Any) -> bool:
+    """``obj.privileged`` as declared: only a bool counts (a property read on its class,
+    a string or a number is not a declaration)."""
+    value = getattr(obj, "privileged", False)
+    return bool(value) if isinstance(value, (bool, np.bool_)) else False

@@ -14,6 +14,7 @@ from typing import Any
 
 from cable_env.bench.commandline import error_message
 from cable_env.bench.evaluation import evaluate
+from cable_env.bench.policies import policy_name
 from cable_env.bench.records import PolicyResult
 from cable_env.task.reward import TaskParams
 
@@ -104,4 +105,6 @@ def evaluate_policy(
         done.extend(part.scenarios)
         if bar is not None:
             bar.update(1)
-    return PolicyResult.combine(done, policy=name, privileged=privileged, provenance=provenance)
+    return PolicyResult.combine(
+        done, policy=policy_name(name), privileged=privileged, provenance=provenance
+    )
