@@ -350,3 +350,61 @@ def test_the_committed_leaderboard_was_scored_on_the_scenarios_as_they_are():
         assert digest == scenario_hash(cable_env.get_scenario(name)), name
     # the README's default: seeds 0-4, the leaderboard's too
     assert DEFAULT_SEEDS == (0, 1, 2, 3, 4) and doc["meta"]["seeds"] == list(DEFAULT_SEEDS)
+
+
+def _unescaped_pipes(line: str) -> int:
+    import re
+
+    return len(re.findall(r"(?<!\\)\|", line))
+
+
+def test_markdown_escapes_every_name_it_prints(tmp_path):
+    from cable_env.bench.reporting import escape_markdown
+
+    evil_policy = "evil|name\nnewline <script>alert(1)</script>"
+    evil_scenario = "ca|lm\n# heading"
+    results = board()
+    results[evil_policy] = results.pop("twin")
+    results = {
+        p: replace(r, scenarios=tuple(
+            replace(s, name=evil_scenario) if s.name == "calm" else s for s in r.scenarios
+        ))
+        for p, r in results.items()
+    }  # fmt: skip
+    write_leaderboard(tmp_path, results, META)
+    md = (tmp_path / "leaderboard.md").read_text()
+    assert "<script>" not in md and "\n# heading" not in md
+    assert escape_markdown(evil_policy) in md
+    assert escape_markdown(evil_policy) == r"evil\|name newline \<script\>alert\(1\)\</script\>"
+    # Every row of every table has as many cells as its header: no name split a row.
+    for table in md.split("\n\n"):
+        rows = [line for line in table.splitlines() if line.startswith("|")]
+        if rows:
+            assert {_unescaped_pipes(r) for r in rows} == {_unescaped_pipes(rows[0])}, table
+    # The CSV quotes them (its reader gets the names back whole).
+    names = [r["policy"] for r in csv.DictReader((tmp_path / "leaderboard.csv").open())]
+    assert evil_policy in names
+
+
+def test_a_failed_write_leaves_the_figure_with_the_old_files(tmp_path, monkeypatch):
+    """A full disk while writing the set: pareto.png is part of it and stays old too."""
+    import errno
+
+    from cable_env.bench import files
+
+    write_leaderboard(tmp_path, board(), META)
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    assert "pareto.png" in before
+    results = board()
+    results["newcomer"] = results.pop("jittery")
+    stage = files._stage
+
+    def full_disk(target, data, shown):
+        if target.name == "leaderboard.csv":
+            raise files.OutputError(shown, "No space left on device", errno.ENOSPC)
+        return stage(target, data, shown)
+
+    monkeypatch.setattr(files, "_stage", full_disk)
+    with pytest.raises(files.OutputError, match="No space left"):
+        write_leaderboard(tmp_path, results, META)
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before

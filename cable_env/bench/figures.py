@@ -6,6 +6,7 @@ stays fast; every PNG is written through :func:`cable_env.bench.files.save_via`.
 
 from __future__ import annotations
 
+import io
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -14,9 +15,11 @@ import numpy as np
 
 from cable_env.bench import files
 
-__all__ = ["plot_pareto", "plot_scenario"]
+__all__ = ["pareto_png", "plot_pareto", "plot_scenario"]
 
 ERROR_FLOOR_M = 1e-6  # lowest ‖e‖ drawn on the log axis, m
+# The figures of a scenario, each written as STEM_SCENARIO.png.
+FIGURE_STEMS = ("wind", "tracking_position", "tracking_velocity", "error", "tensions", "path3d")
 
 
 def plot_scenario(out_dir: str | Path, scenario: str, records: Mapping[str, Any]) -> list[Path]:
@@ -33,11 +36,13 @@ def plot_scenario(out_dir: str | Path, scenario: str, records: Mapping[str, Any]
     from matplotlib.figure import Figure
 
     out_dir = Path(out_dir)
+    # Every file name is checked before the first is written: none may leave out_dir.
+    names = {stem: files.file_in(out_dir, f"{stem}_{scenario}.png") for stem in FIGURE_STEMS}
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
 
     def save(fig: Figure, stem: str) -> None:
-        path = out_dir / f"{stem}_{scenario}.png"
+        path = names[stem]
         files.save_via(path, lambda tmp: fig.savefig(tmp, dpi=110))
         paths.append(path)
 
@@ -105,15 +110,23 @@ def plot_scenario(out_dir: str | Path, scenario: str, records: Mapping[str, Any]
 
 
 def plot_pareto(path: str | Path, tracking: Mapping[str, Mapping[str, Any]]) -> Path | None:
+    """Write :func:`pareto_png` to ``path``; returns it, or None when there is nothing to draw."""
+    png = pareto_png(tracking)
+    return None if png is None else files.write_atomic(path, png)
+
+
+def pareto_png(tracking: Mapping[str, Mapping[str, Any]]) -> bytes | None:
     """RMSE ratio against tension-variation ratio of every policy, with 95 % intervals.
 
+    The PNG is returned, not written, so that it can join the set of files that change
+    together (:func:`cable_env.bench.files.write_together`).
+
     Args:
-        path: the PNG to write.
         tracking: ``{policy: {"rmse_ratio_gmean", "rmse_ratio_ci95", "tv_ratio_gmean",
             "tv_ratio_ci95", "privileged"}}``; policies without ratios are left out.
 
     Returns:
-        The file written, or None when no policy has ratios (nothing to draw).
+        The PNG, or None when no policy has ratios (nothing to draw).
     """
     points = {p: v for p, v in tracking.items() if v.get("rmse_ratio_gmean") is not None}
     if not points:
@@ -157,4 +170,6 @@ def plot_pareto(path: str | Path, tracking: Mapping[str, Mapping[str, Any]]) -> 
         title="tracking track: accuracy against chattering (lower left is better; † privileged)",
     )
     ax.grid(True, which="both", lw=0.3)
-    return files.save_via(path, lambda tmp: fig.savefig(tmp, dpi=110))
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110)
+    return buffer.getvalue()

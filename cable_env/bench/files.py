@@ -39,6 +39,7 @@ __all__ = [
     "OutputError",
     "check_output_dir",
     "check_output_file",
+    "file_in",
     "resolve_target",
     "save_via",
     "write_atomic",
@@ -337,6 +338,30 @@ def save_via(path: str | Path, save: Callable[[Path], object]) -> Path:
     return target
 
 
+def _check_not_empty(path: str | Path) -> None:
+    # An empty path is the current folder to the OS: never what a user meant to name.
+    if isinstance(path, str) and not path.strip():
+        reason = "the path is empty; name a file or folder"
+        raise OutputError(repr(path), reason, errno_codes.ENOENT)
+
+
+def file_in(folder: str | Path, name: str) -> Path:
+    """``folder / name``, refused unless it names a file directly inside ``folder``.
+
+    For file names derived from a user's name (a scenario's figures): a name holding a
+    separator, ``..`` or a leading dot would write elsewhere or hide the file.
+
+    Raises:
+        OutputError: ``name`` is not a plain file name.
+    """
+    folder = Path(folder)
+    path = folder / name
+    plain = name not in ("", ".", "..") and Path(name).name == name and "\0" not in name
+    if not plain or name.startswith(".") or path.parent != folder:
+        raise OutputError(path, f"{name!r} is not a file name inside {folder}")
+    return path
+
+
 def _nearest_existing(path: Path) -> Path:
     probe = path
     while not probe.exists() and probe != probe.parent:
@@ -357,9 +382,10 @@ def check_output_file(path: str | Path) -> None:
     """Fail now, before any work, if a later :func:`write_atomic` to ``path`` would.
 
     Raises:
-        OutputError: ``path`` is a folder, its folder cannot be made or written, or a
-            device in its place is not writable.
+        OutputError: ``path`` is empty or a folder, its folder cannot be made or
+            written, or a device in its place is not writable.
     """
+    _check_not_empty(path)
     target = resolve_target(path)
     if target.is_dir():
         raise OutputError(path, "it is a folder", errno_codes.EISDIR)
@@ -374,8 +400,9 @@ def check_output_dir(path: str | Path) -> None:
     """Fail now if files cannot later be written into the folder ``path``.
 
     Raises:
-        OutputError: ``path`` is a file, or it cannot be made or written.
+        OutputError: ``path`` is empty or a file, or it cannot be made or written.
     """
+    _check_not_empty(path)
     target = resolve_target(path)
     if target.exists() and not target.is_dir():
         raise OutputError(path, "it exists and is not a folder", errno_codes.ENOTDIR)

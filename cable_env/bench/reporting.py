@@ -16,17 +16,19 @@ import csv
 import io
 import json
 import platform
+import re
 from collections.abc import Mapping, Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 from cable_env.bench import files, metrics, scoring
-from cable_env.bench.figures import plot_pareto, plot_scenario
+from cable_env.bench.figures import pareto_png, plot_pareto, plot_scenario
 from cable_env.bench.provenance import git_sha
 from cable_env.bench.records import PolicyResult
 
 __all__ = [
+    "escape_markdown",
     "format_table",
     "leaderboard_doc",
     "plot_pareto",
@@ -99,6 +101,19 @@ def format_table(result: PolicyResult) -> str:
 
 
 # ------------------------------------------------------------------ leaderboard
+# Markdown syntax a name could carry: each is printed escaped (CommonMark lets any ASCII
+# punctuation be escaped by a backslash; GFM tables split cells at an unescaped "|").
+_MARKDOWN_SPECIAL = re.compile(r"([\\`*_{}\[\]<>()#+!|~&$@])")
+_CONTROL_OR_SPACE = re.compile(r"[\s\x00-\x1f\x7f]+")
+
+
+def escape_markdown(text: object) -> str:
+    """``text`` as literal Markdown on one line: whitespace and control characters become
+    one space, Markdown, HTML and table syntax is backslash-escaped."""
+    line = _CONTROL_OR_SPACE.sub(" ", str(text)).strip()
+    return _MARKDOWN_SPECIAL.sub(r"\\\1", line)
+
+
 def leaderboard_doc(
     results: Mapping[str, PolicyResult], meta: Mapping[str, Any], seed: int = 0
 ) -> dict[str, Any]:
@@ -198,7 +213,8 @@ def _intro(doc: Mapping[str, Any]) -> str:
     episodes = next(iter(policies.values()))["episodes"]
     return (
         f"{len(scenarios)} scenarios ({counts}), seeds {seeds}, {episodes} episodes per "
-        f"policy, {meta.get('preset', 'tuned')} gains; git {str(meta['git_sha'])[:10]}. "
+        f"policy, {escape_markdown(meta.get('preset', 'tuned'))} gains; "
+        f"git {escape_markdown(str(meta['git_sha'])[:10])}. "
         "Tracks are assigned by the audit of each scenario (below), never by hand; "
         "intervals are 95 % stratified bootstrap intervals (seeds resampled within each "
         "scenario). Ranks: by the first column; values equal to three significant digits "
@@ -211,7 +227,7 @@ def _track_section(doc: Mapping[str, Any], track: scoring.Track) -> str:
     out = f"\n## {track.title}\n\n"
     if not names:
         return out + "No scenario of this run is in this track.\n"
-    out += f"Scenarios: {', '.join(names)}.\n\n"
+    out += f"Scenarios: {', '.join(map(escape_markdown, names))}.\n\n"
     heads = [f"{h.header()} (95 % CI)" for h in track.headlines]
     out += "| rank | policy | " + " | ".join(heads) + " |\n"
     out += "|---:|---|" + "---:|" * len(heads) + "\n"
@@ -220,7 +236,7 @@ def _track_section(doc: Mapping[str, Any], track: scoring.Track) -> str:
         cells = [_with_ci(entry[h.key], entry[h.ci_key], h.fmt, h.scale) for h in track.headlines]
         rank = "—" if entry["rank"] is None else str(entry["rank"])
         marker = " †" if doc["policies"][p]["privileged"] else ""
-        out += f"| {rank} | {p}{marker} | " + " | ".join(cells) + " |\n"
+        out += f"| {rank} | {escape_markdown(p)}{marker} | " + " | ".join(cells) + " |\n"
     return out + (f"\n{track.note}\n" if track.note else "")
 
 
@@ -231,7 +247,7 @@ def _audit_section(doc: Mapping[str, Any]) -> str:
     for name, e in doc["scenarios"].items():
         a = e["audit"]
         out += (
-            f"| {name} | {e['track']} | {a['min_margin_n']:.1f} "
+            f"| {escape_markdown(name)} | {e['track']} | {a['min_margin_n']:.1f} "
             f"| {a['infeasible_fraction']:.3f} |\n"
         )
     return out
@@ -240,7 +256,7 @@ def _audit_section(doc: Mapping[str, Any]) -> str:
 def _metric_section(doc: Mapping[str, Any], metric: metrics.Metric) -> str:
     order = doc["ranking"][scoring.TRACK_NAMES[0]]
     out = f"\n## {metric.header(long=True)} per scenario (mean over seeds)\n\n"
-    out += "| scenario | track | " + " | ".join(order) + " |\n"
+    out += "| scenario | track | " + " | ".join(map(escape_markdown, order)) + " |\n"
     out += "|---|---|" + "---:|" * len(order) + "\n"
     for name, e in doc["scenarios"].items():
         cells = " | ".join(
@@ -248,7 +264,7 @@ def _metric_section(doc: Mapping[str, Any], metric: metrics.Metric) -> str:
                    metric.fmt)
             for p in order
         )  # fmt: skip
-        out += f"| {name} | {e['track']} | {cells} |\n"
+        out += f"| {escape_markdown(name)} | {e['track']} | {cells} |\n"
     return out
 
 
@@ -311,23 +327,24 @@ def write_leaderboard(
     """Write leaderboard.md, .csv, .json and pareto.png into ``out_dir``; returns the paths.
 
     The three text files are views of one :func:`leaderboard_doc` (``doc``, if already
-    made from ``results`` and ``meta``) and are replaced together; the figure is
-    written just before them.
+    made from ``results`` and ``meta``); they and the figure are replaced together.
     """
     out_dir = Path(out_dir)
     doc = leaderboard_doc(results, meta) if doc is None else doc
-    pareto = plot_pareto(
-        out_dir / "pareto.png",
+    pareto = pareto_png(
         {
             p: {**e["tracks"]["tracking"], "privileged": e["privileged"]}
             for p, e in doc["policies"].items()
-        },
+        }
     )
-    texts = {
+    texts: dict[Path, str | bytes] = {
         out_dir / "leaderboard.md": _markdown(doc),
         out_dir / "leaderboard.csv": _csv(doc),
         out_dir / "leaderboard.json": json.dumps(doc, indent=2) + "\n",
     }
-    # The three views of one result change together (a Ctrl-C cannot split them).
+    if pareto is not None:
+        texts[out_dir / "pareto.png"] = pareto
+    # The views of one result and its figure change together: a Ctrl-C cannot split
+    # them, and a failed write (a full disk) leaves every one of them as it was.
     files.write_together(texts)
-    return [*texts, *([pareto] if pareto is not None else [])]
+    return list(texts)
