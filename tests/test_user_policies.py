@@ -190,9 +190,9 @@ def test_a_syntax_error_names_the_users_file_and_line(tmp_path):
 def test_a_policy_file_imports_the_modules_beside_it(tmp_path, capsys):
     folder = tmp_path / "elsewhere"
     folder.mkdir()
-    (folder / "helper_gains.py").write_text("VALUE = 0.25\n")
+    (folder / "gains_table.py").write_text("VALUE = 0.25\n")
     (folder / "pol.py").write_text(
-        "import numpy as np\nfrom helper_gains import VALUE\n\n"
+        "import numpy as np\nfrom gains_table import VALUE\n\n"
         "class Pol:\n"
         "    def __init__(self, params, dt):\n        pass\n"
         "    def reset(self, num_envs=None):\n        pass\n"
