@@ -19,6 +19,9 @@ def main(argv: list[str] | None = None) -> int:
 
         args = build_parser(__doc__.splitlines()[0]).parse_args(argv)
     except KeyboardInterrupt:
+        import signal
+
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C still ends with 130
         print("interrupted: files written before stay as they were", file=sys.stderr)
         return 130
     return run_evaluate(args)

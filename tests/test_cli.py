@@ -172,6 +172,55 @@ def test_interrupted_leaderboard_leaves_earlier_files_intact(tmp_path):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
-    assert sorted(p.name for p in out.iterdir()) == sorted(old)
+    # (.lock: the folder's writer lock, free again once the run ended)
+    assert sorted(p.name for p in out.iterdir() if p.name != ".lock") == sorted(old)
     for name, text in old.items():
         assert (out / name).read_text() == text
+
+
+# A controller that fills stderr (a pipe nobody reads yet), then presses Ctrl-C itself: the
+# "interrupted" line then blocks, and the test presses Ctrl-C a second time meanwhile.
+SECOND_CTRL_C = """
+import os, pathlib, signal
+import numpy as np
+
+class Interrupts:
+    def __init__(self, params, dt):
+        self.calls = 0
+    def reset(self, num_envs=None):
+        pass
+    def predict(self, obs, deterministic=True, episode_start=None, info=None):
+        self.calls += 1
+        if self.calls == 3:  # inside the run (the probe makes the first call)
+            os.set_blocking(2, False)
+            try:
+                while True:
+                    os.write(2, b" " * 4096)
+            except BlockingIOError:
+                pass
+            os.set_blocking(2, True)
+            pathlib.Path("stderr-full").touch()
+            os.kill(os.getpid(), signal.SIGINT)
+        return np.zeros((*np.shape(obs)[:-1], 4))
+"""
+
+
+def test_a_second_ctrl_c_still_exits_with_130(tmp_path):
+    (tmp_path / "interrupts.py").write_text(SECOND_CTRL_C)
+    (tmp_path / "short.toml").write_text('name = "short"\nduration = 1.0\n')
+    proc = subprocess.Popen(
+        [sys.executable, str(EVALUATE), "--policy", "interrupts:Interrupts",
+         "--scenario-file", "short.toml", "--seeds", "0"],
+        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    deadline = time.monotonic() + 300
+    while not (tmp_path / "stderr-full").exists():
+        assert proc.poll() is None and time.monotonic() < deadline, "the run ended early"
+        time.sleep(0.1)
+    time.sleep(2.0)  # the first Ctrl-C is being handled: its message waits for the pipe
+    os.kill(proc.pid, signal.SIGINT)  # the second Ctrl-C
+    _, err = proc.communicate(timeout=120)
+    # It used to end by the signal (status -2) with a traceback.
+    assert proc.returncode == 130, err[-2000:]
+    assert err.strip().splitlines()[-1] == b"interrupted: files written before stay as they were"
+    assert b"Traceback" not in err

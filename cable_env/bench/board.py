@@ -10,20 +10,17 @@ learned agents: the caller's policy factory builds every policy (the registry's 
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
 import time
 from typing import Any
 
-from cable_env.bench import running
+from cable_env.bench import running, submissions
 from cable_env.bench.evaluation import evaluate
-from cable_env.bench.policies import is_user_policy, learned_names
-from cable_env.bench.records import PolicyResult
+from cable_env.bench.policies import is_user_policy, learned_names, policy_name
 from cable_env.bench.reporting import leaderboard_doc, run_meta, write_leaderboard
 from cable_env.bench.scoring import BASELINE, REFERENCE, TRACKS
 from cable_env.identity import IDENTITY_VERSION, is_current_hash, scenario_hash
 
-__all__ = ["leaderboard", "merge"]
+__all__ = ["leaderboard", "merge", "ray_installed"]
 
 
 def _ray_part(make_policy, name, spec, seeds, model, preset, audit, cwd):
@@ -97,6 +94,29 @@ def _print_ranking(doc: dict[str, Any]) -> None:
             print(f"  {rank:>2}  {name:<14}  {cells}")
 
 
+def _check_distinct(entries: list[str]) -> None:
+    """Refuse two policies whose names in results are one in any letter case."""
+    seen: dict[str, str] = {}
+    for spec in entries:
+        name = policy_name(spec)
+        other = seen.setdefault(name.casefold(), spec)
+        if other != spec:
+            raise ValueError(
+                f"--policies {other} and {spec} would both be named {name!r} (letter case "
+                "aside) on the leaderboard; give one of them once"
+            )
+
+
+def ray_installed() -> bool:
+    """Whether Ray can be imported (checked before any work; it is imported by the grid)."""
+    import importlib.util
+
+    try:
+        return importlib.util.find_spec("ray") is not None
+    except (ImportError, ValueError):
+        return False
+
+
 def leaderboard(
     args: argparse.Namespace,
     make_policy: running.PolicyFactory,
@@ -112,6 +132,7 @@ def leaderboard(
         if unknown:
             raise ValueError(f"unknown policy {unknown[0]!r}; available: {', '.join(names)}")
         entries = list(dict.fromkeys(args.policies))
+    _check_distinct(entries)
     for name in entries:
         if is_user_policy(name):
             running.probe_policy(make_policy, name, scenarios[0], seeds[0])
@@ -132,10 +153,11 @@ def leaderboard(
             )
         for name in entries:
             model = args.model if name in learned else None
-            results[name] = running.evaluate_policy(
+            result = running.evaluate_policy(
                 name, scenarios, seeds, make_policy, model, args.preset,
                 None if args.ray else bar, audits, None if ray_parts is None else ray_parts[name],
             )  # fmt: skip
+            results[result.policy] = result
     meta = run_meta(seeds, {s.name: scenario_hash(s) for s in scenarios})
     meta["episodes_per_policy"] = len(scenarios) * len(seeds)
     meta["scenarios"] = [s.name for s in scenarios]
@@ -149,19 +171,6 @@ def leaderboard(
         f"{meta['wall_time_s']} s; wrote {', '.join(str(p) for p in paths)}"
     )
     return 0
-
-
-def _read_json(path: Any, what: str) -> dict[str, Any]:
-    try:
-        with open(path, encoding="utf-8") as f:
-            doc = json.load(f)
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read {what} ({exc.strerror})") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: {what} is not JSON ({exc})") from None
-    if not isinstance(doc, dict):
-        raise ValueError(f"{path}: {what} is not a JSON object")
-    return doc
 
 
 def _merge_mismatch(board: dict[str, Any], entry: dict[str, Any]) -> str | None:
@@ -199,7 +208,7 @@ def _merge_mismatch(board: dict[str, Any], entry: dict[str, Any]) -> str | None:
     if seeds != board_seeds:
         return f"seeds {seeds} differ from the leaderboard's {board_seeds}"
     for name, scenario in board["scenarios"].items():
-        if entry["scenarios"][name].get("seeds") != scenario.get("seeds"):
+        if entry["scenarios"].get(name, {}).get("seeds") != scenario.get("seeds"):
             return f"scenario {name!r} was scored on other seeds than the leaderboard's"
     return None
 
@@ -224,14 +233,14 @@ def merge(args: argparse.Namespace, make_policy: running.PolicyFactory, names: l
     """``--leaderboard --merge RESULTS``: add one scored policy, recompute the aggregates.
 
     The entry is scored with the leaderboard's preset (``meta.preset``; a results file of
-    another preset is refused, ``--preset`` is not taken). A registered policy's
-    ``privileged`` flag comes from the registry, never from the file; a user's policy
-    keeps the file's flag (shown with † when set).
+    another preset is refused, ``--preset`` is not taken). Only its checked per-seed
+    values are taken (:mod:`cable_env.bench.submissions`); every aggregate is recomputed.
+    A registered policy's ``privileged`` flag comes from the registry, never from the
+    file; a user's policy keeps the file's flag (shown with † when set).
     """
-    import hashlib
     from pathlib import Path
 
-    from cable_env.bench.reporting import results_from_leaderboard
+    from cable_env.inputs import DEFAULT_TEXT_LIMIT
 
     if not args.leaderboard:
         raise ValueError("--merge goes with --leaderboard (it adds an entry to one)")
@@ -247,27 +256,13 @@ def merge(args: argparse.Namespace, make_policy: running.PolicyFactory, names: l
     board_path = Path(args.out) / "leaderboard.json"
     if not board_path.is_file():
         raise ValueError(f"--merge: no leaderboard to add to ({board_path} not found)")
-    board = _read_json(board_path, "the leaderboard")
-    entry = _read_json(args.merge, "the results file")
-    missing = [k for k in ("policy", "scenarios", "per_scenario", "per_seed", "overall", "meta")
-               if k not in entry]  # fmt: skip
-    if missing:
-        raise ValueError(
-            f"{args.merge}: not a results file of evaluate.py --json (no {missing[0]!r})"
-        )
-    if not all(k in board for k in ("meta", "scenarios", "policies")):
-        raise ValueError(f"{board_path}: not a leaderboard.json (meta, scenarios, policies)")
-    needed = ("privileged", "per_scenario", "per_seed", "overall", "episodes")
-    for policy, held in board["policies"].items():
-        lacking = [k for k in needed if k not in held]
-        if lacking:
-            raise ValueError(
-                f"{board_path}: policy {policy!r} has no {lacking[0]!r} (a leaderboard "
-                "written before per-seed values were kept); run it again to merge into it"
-            )
-    name = str(entry["policy"])
-    if name in board["policies"]:
-        raise ValueError(f"--merge: policy {name!r} is already on the leaderboard in {args.out}")
+    # Everything is read once and checked before anything is computed: the results file
+    # is a claim (docs/security.md), and every aggregate is recomputed from checked values.
+    board, _ = submissions.read_json(board_path, "leaderboard", DEFAULT_TEXT_LIMIT)
+    entry, digest = submissions.read_json(args.merge, "results file")
+    taken = submissions.check_board_layout(board, str(board_path))
+    submissions.check_entry_layout(entry, str(args.merge))
+    name = submissions.check_entry_name(entry["policy"], taken, names, str(args.merge))
     mismatch = _merge_mismatch(board, entry)
     if mismatch is not None:
         raise ValueError(f"--merge: {args.merge} does not match the leaderboard: {mismatch}")
@@ -277,27 +272,24 @@ def merge(args: argparse.Namespace, make_policy: running.PolicyFactory, names: l
             f"--merge: {args.merge} was scored with --preset {entry_preset}, the leaderboard "
             f"in {args.out} with --preset {board_preset}"
         )
-    results = results_from_leaderboard(board)
-    scored = PolicyResult.from_json(entry)
-    results[name] = dataclasses.replace(
-        scored,
-        meta=None,
-        privileged=_builtin_privileged(make_policy, name) if name in names else scored.privileged,
-    )
+    privileged = _builtin_privileged(make_policy, name) if name in names else None
+    scored = submissions.entry_result(entry, board, name, privileged, str(args.merge))
+    results = submissions.board_results(board, str(board_path))
+    results[name] = scored
     meta = {
         k: v
         for k, v in board["meta"].items()
         if k not in ("reference", "baseline", "bootstrap")  # leaderboard_doc adds them again
     }
-    with open(args.merge, "rb") as f:
-        digest = hashlib.sha256(f.read()).hexdigest()
+    if not isinstance(meta.get("merged", []), list):
+        raise ValueError(f"{board_path}: meta.merged is not a list of merged entries")
     meta["merged"] = [
         *meta.get("merged", []),
         {
             "policy": name,
             "results_file": str(args.merge),
             "sha256": digest,
-            "git_sha": entry["meta"].get("git_sha"),
+            "git_sha": submissions.entry_git_sha(entry),
         },
     ]
     doc = leaderboard_doc(results, meta)

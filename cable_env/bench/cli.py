@@ -26,6 +26,7 @@ from cable_env.bench.memory import memory_available as _memory_available
 from cable_env.bench.reporting import format_table, plot_scenario, run_meta, write_atomic
 from cable_env.bench.running import PolicyFactory, audits, evaluate_policy, probe_policy, progress
 from cable_env.identity import scenario_hash
+from cable_env.inputs import FolderLock, LockedError
 from cable_env.scenarios import (
     DEFAULT_SCENARIO,
     load_scenario,
@@ -134,14 +135,19 @@ def _scenarios(args: argparse.Namespace, default_split: str | None) -> list:
     # .toml paths as it always has).
     chosen = [(resolve_scenario(n), f"--scenario {n}") for n in names]
     chosen += [(load_scenario(path), str(path)) for path in paths]
-    origin: dict[str, str] = {}
+    # Letter case aside: "Paper" beside "paper" would share their figures' file names on a
+    # case-insensitive file system, and reads as one scenario twice.
+    origin: dict[str, tuple[str, str]] = {}
     for spec, where in chosen:
-        if spec.name in origin:
+        key = spec.name.casefold()
+        if key in origin:
+            first, place = origin[key]
             raise ValueError(
-                f"scenario name {spec.name!r} is given twice ({origin[spec.name]} and {where}); "
+                f"scenario name {spec.name!r} is given twice ({place} and {where}); "
                 "results are keyed by name, so every scenario needs its own"
+                + ("" if first == spec.name else f" (it differs from {first!r} only in case)")
             )
-        origin[spec.name] = where
+        origin[key] = (spec.name, where)
     return [spec for spec, _ in chosen]
 
 
@@ -159,6 +165,20 @@ def _seeds(args: argparse.Namespace) -> list[int]:
     return seeds
 
 
+# Flags that name a file or folder: an empty one would be the current folder.
+PATH_FLAGS = ("json", "plot", "out", "merge", "model", "scenario_file")
+
+
+def _check_paths(args: argparse.Namespace) -> None:
+    """Refuse an empty path (to the OS it is the current folder, never what was meant)."""
+    for key in PATH_FLAGS:
+        value = getattr(args, key, None)
+        for path in value if isinstance(value, list) else [value]:
+            if isinstance(path, str) and not path.strip():
+                flag = f"--{key.replace('_', '-')}"
+                raise ValueError(f"{flag} {path!r}: the path is empty; name a file or folder")
+
+
 def _check_flags(args: argparse.Namespace) -> None:
     """Refuse flags that do not go together, so none is ignored silently."""
     if args.merge is not None:
@@ -172,6 +192,14 @@ def _check_flags(args: argparse.Namespace) -> None:
         return
     if args.ray and not args.leaderboard:
         raise ValueError("--ray goes with --leaderboard (one policy runs in one process)")
+    if args.ray:
+        from cable_env.bench.board import ray_installed
+
+        if not ray_installed():
+            raise ValueError(
+                "--ray needs Ray, which is not installed: pip install -e '.[sweep]' "
+                "(or run the leaderboard without --ray)"
+            )
     if args.leaderboard:
         given = [
             flag
@@ -231,11 +259,13 @@ def _check_memory(scenarios: Sequence[Any], seeds: Sequence[int], figures: bool)
     for spec in scenarios:
         steps = max(1, round(spec.duration / spec.plant.dt))
         need = steps * len(seeds) * TRACE_BYTES_PER_STEP * (2 if figures else 1)
-        if need > MEMORY_SHARE * available:
+        limit = MEMORY_SHARE * available
+        if need > limit:
             raise ValueError(
                 f"scenario {spec.name!r}: {steps} steps × {len(seeds)} seeds need about "
-                f"{need / 2**30:.1f} GiB of traces, more than the {available / 2**30:.1f} GiB "
-                "available; use fewer seeds or a shorter duration / longer dt"
+                f"{need / 2**30:.1f} GiB of traces, more than the {limit / 2**30:.1f} GiB a run "
+                f"may use ({100 * MEMORY_SHARE:.0f} % of the {available / 2**30:.1f} GiB "
+                "available); use fewer seeds or a shorter duration / longer dt"
             )
 
 
@@ -252,9 +282,10 @@ def run_evaluate(
     together, seeds, scenarios (files read, names unique, sizes bounded), output paths
     and the memory of the traces. Any refusal is one ``error: ...`` line and status 2.
     """
-    from cable_env.bench import audit_command
-
     try:
+        from cable_env.bench import audit_command  # inside: a Ctrl-C here is status 130 too
+
+        _check_paths(args)
         if args.audit:
             audit_command.check_audit_flags(args)
             seeds = _seeds(args)
@@ -276,14 +307,27 @@ def run_evaluate(
         _check_memory(scenarios, seeds, figures=args.plot is not None)
         return _run(args, make_policy, _names(policy_names), scenarios, seeds)
     except KeyboardInterrupt:
-        print("interrupted: files written before stay as they were", file=sys.stderr)
-        return 130
+        return interrupted()
     except MemoryError:
         print("error: out of memory; use fewer seeds or shorter scenarios", file=sys.stderr)
         return 2
-    except (ValueError, OSError, json.JSONDecodeError) as exc:
+    except (ValueError, OSError, LockedError) as exc:
         print(f"error: {error_message(exc)}", file=sys.stderr)
         return 2
+
+
+def interrupted() -> int:
+    """After a Ctrl-C: say so and return 130, whatever further Ctrl-Cs arrive.
+
+    Further SIGINTs are ignored from here on: a second Ctrl-C during the message, the
+    clean-up or the interpreter's exit would otherwise end the process by the signal
+    instead of with status 130.
+    """
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    print("interrupted: files written before stay as they were", file=sys.stderr)
+    return 130
 
 
 def _names(given: Sequence[str] | None) -> list[str]:
@@ -300,10 +344,13 @@ def _run(
     """Dispatch a checked command; ``scenarios`` and ``seeds`` are parsed already."""
     from cable_env.bench import board
 
-    if args.merge is not None:
-        return board.merge(args, make_policy, names)
-    if args.leaderboard:
-        return board.leaderboard(args, make_policy, names, scenarios, seeds)
+    if args.merge is not None or args.leaderboard:
+        # One writer per leaderboard folder: a second run or merge is refused at once,
+        # naming the first one's PID, instead of one of their entries being lost.
+        with FolderLock(args.out, "the leaderboard folder"):
+            if args.merge is not None:
+                return board.merge(args, make_policy, names)
+            return board.leaderboard(args, make_policy, names, scenarios, seeds)
     if args.policy not in names and not policies.is_user_policy(args.policy):
         raise ValueError(f"unknown policy {args.policy!r}; available: {', '.join(names)}")
     if policies.is_user_policy(args.policy):
