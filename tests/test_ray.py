@@ -45,7 +45,9 @@ def test_example_controller_on_a_leaderboard_serial_and_on_ray(tmp_path):
     policies = serial["policies"]
     # A user's factory around msmc scores exactly msmc.
     assert policies["mine:make"]["per_seed"] == policies["msmc"]["per_seed"]
-    prov = policies[lqr]["provenance"]
+    # Its name holds no path: the file's name and the attribute (the path: its provenance).
+    assert lqr not in policies
+    prov = policies["lqr_controller.py:LQRObserver"]["provenance"]
     assert prov["file"] == str(LQR_FILE) and prov["name"] == "lqr-dob"
     assert prov["sha256"] == hashlib.sha256(LQR_FILE.read_bytes()).hexdigest()
     head = subprocess.run(
@@ -54,7 +56,7 @@ def test_example_controller_on_a_leaderboard_serial_and_on_ray(tmp_path):
     if head.returncode == 0:
         assert prov["git_sha"] == head.stdout.strip()
     # The observer-based LQR beats the paper's classical SMC on every seed.
-    ours = policies[lqr]["per_seed"]["paper"]["rmse_m"]
+    ours = policies["lqr_controller.py:LQRObserver"]["per_seed"]["paper"]["rmse_m"]
     smc = policies["smc"]["per_seed"]["paper"]["rmse_m"]
     assert all(a < b for a, b in zip(ours, smc, strict=True))
 

@@ -1,7 +1,9 @@
 """Figures of the evaluator: the paper-style plots of a scenario and the Pareto view.
 
 matplotlib is imported inside each function (Agg backend), so importing the evaluator
-stays fast; every PNG is written through :func:`cable_env.bench.files.save_via`.
+stays fast; every PNG is written through :mod:`cable_env.bench.files` (a scenario's
+figures by ``save_via``, each name checked to stay in its folder; the Pareto view is
+rendered to bytes, so the leaderboard writes it in one set with its tables).
 """
 
 from __future__ import annotations
