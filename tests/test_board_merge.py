@@ -318,3 +318,10 @@ def test_the_same_scenario_file_in_two_folders_merges(tmp_path, capsys):
     assert status == 0 and lines == [], lines
     doc = json.loads((out / "leaderboard.json").read_text())
     assert sorted(doc["policies"]) == ["msmc", "pd", "smc"]
+
+
+def test_a_merge_into_a_folder_without_a_leaderboard_makes_no_folder(tmp_path, capsys):
+    (tmp_path / "entry.json").write_text("{}")
+    status, lines, _ = merge_file(capsys, tmp_path / "typo", tmp_path / "entry.json")
+    assert status == 2 and len(lines) == 1 and "no leaderboard to add to" in lines[0], lines
+    assert not (tmp_path / "typo").exists()

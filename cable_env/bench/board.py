@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 from typing import Any
 
 from cable_env.bench import running, submissions
@@ -20,7 +21,7 @@ from cable_env.bench.reporting import leaderboard_doc, run_meta, write_leaderboa
 from cable_env.bench.scoring import BASELINE, REFERENCE, TRACKS
 from cable_env.identity import IDENTITY_VERSION, is_current_hash, scenario_hash
 
-__all__ = ["leaderboard", "merge", "ray_installed"]
+__all__ = ["leaderboard", "merge", "merge_target", "ray_installed"]
 
 
 def _ray_part(make_policy, name, spec, seeds, model, preset, audit, cwd):
@@ -229,6 +230,14 @@ def _builtin_privileged(make_policy: running.PolicyFactory, name: str) -> bool:
     return bool(getattr(policy, "privileged", False))
 
 
+def merge_target(out: str) -> Path:
+    """The ``leaderboard.json`` in ``out`` a merge adds to; refused when there is none."""
+    board_path = Path(out) / "leaderboard.json"
+    if not board_path.is_file():
+        raise ValueError(f"--merge: no leaderboard to add to ({board_path} not found)")
+    return board_path
+
+
 def merge(args: argparse.Namespace, make_policy: running.PolicyFactory, names: list[str]) -> int:
     """``--leaderboard --merge RESULTS``: add one scored policy, recompute the aggregates.
 
@@ -238,8 +247,6 @@ def merge(args: argparse.Namespace, make_policy: running.PolicyFactory, names: l
     A registered policy's ``privileged`` flag comes from the registry, never from the
     file; a user's policy keeps the file's flag (shown with † when set).
     """
-    from pathlib import Path
-
     from cable_env.inputs import DEFAULT_TEXT_LIMIT
 
     if not args.leaderboard:
@@ -253,9 +260,7 @@ def merge(args: argparse.Namespace, make_policy: running.PolicyFactory, names: l
         raise ValueError(
             f"--merge takes no {'/'.join(given)}: the entry brings its own scenarios and seeds"
         )
-    board_path = Path(args.out) / "leaderboard.json"
-    if not board_path.is_file():
-        raise ValueError(f"--merge: no leaderboard to add to ({board_path} not found)")
+    board_path = merge_target(args.out)
     # Everything is read once and checked before anything is computed: the results file
     # is a claim (docs/security.md), and every aggregate is recomputed from checked values.
     board, _ = submissions.read_json(board_path, "leaderboard", DEFAULT_TEXT_LIMIT)

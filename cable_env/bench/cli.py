@@ -345,6 +345,8 @@ def _run(
     from cable_env.bench import board
 
     if args.merge is not None or args.leaderboard:
+        if args.merge is not None:
+            board.merge_target(args.out)  # no folder is made (for its lock) to refuse in
         # One writer per leaderboard folder: a second run or merge is refused at once,
         # naming the first one's PID, instead of one of their entries being lost.
         with FolderLock(args.out, "the leaderboard folder"):
