@@ -9,8 +9,9 @@ refused in one line that names the holder instead of interleaving with it.
 
 Every name a user gives that ends up in a file name or a report (a scenario's, a
 policy's) is checked by :func:`name_problem`: ASCII letters, digits and ``-_.@:`` only,
-not starting with a dot, at most :data:`MAX_NAME_LENGTH` characters. So no name holds a
-path separator, a ``..``, a control character, a space, or Markdown and HTML syntax.
+starting with a letter, a digit or ``_``, at most :data:`MAX_NAME_LENGTH` characters. So
+no name holds a path separator, a ``..``, a control character, a space, or Markdown and
+HTML syntax.
 """
 
 from __future__ import annotations
@@ -61,9 +62,10 @@ def _check_path(path: str | Path, what: str) -> Path:
 def name_problem(name: object) -> str | None:
     """Why ``name`` is not a safe scenario or policy name, or None when it is one.
 
-    A safe name is 1 to :data:`MAX_NAME_LENGTH` ASCII letters, digits and ``-_.@:``, and
-    does not start with a dot: it can be part of a file name in any folder (no separator,
-    no ``..``, no hidden file) and is printed as it is in tables, Markdown and HTML.
+    A safe name is 1 to :data:`MAX_NAME_LENGTH` ASCII letters, digits and ``-_.@:``,
+    starting with a letter, a digit or ``_``: it can be part of a file name in any folder
+    (no separator, no ``..``, no hidden file), is printed as it is in tables, Markdown and
+    HTML, and reads as neither a command-line flag nor a spreadsheet formula.
     """
     if not isinstance(name, str):
         return f"must be a string, got {type(name).__name__}"
@@ -76,6 +78,8 @@ def name_problem(name: object) -> str | None:
         return f"holds {bad!r}; a name has only {NAME_CHARACTERS}"
     if name.startswith("."):
         return "must not start with a dot"
+    if name[0] in "-@:":  # a flag on a command line, a formula in a spreadsheet's CSV
+        return f"must start with a letter, a digit or '_', not {name[0]!r}"
     return None
 
 

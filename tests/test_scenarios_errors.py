@@ -32,6 +32,8 @@ def _scenario_error(data: dict) -> str:
         ({"name": "../../escaped"}, "name", "holds '/'"),
         ({"name": "sub/dir"}, "name", "holds '/'"),
         ({"name": ".hidden"}, "name", "must not start with a dot"),
+        ({"name": "-x"}, "name", "must start with a letter, a digit or '_'"),
+        ({"name": "@SUM"}, "name", "must start with a letter, a digit or '_'"),
         ({"name": "evil|name\nrow"}, "name", "holds '|'"),
         ({"name": "tab\tname"}, "name", "holds '\\t'"),
         ({"name": "x" * 101}, "name", "at most 100"),
