@@ -142,7 +142,7 @@ def test_outputs_through_symlink_with_the_usual_mode_and_both_files_scored(tmp_p
 
 # --------------------------------------------------------------- untrusted names and paths
 def test_a_scenario_name_cannot_write_outside_the_plot_folder(tmp_path):
-    """Security: a scenario named ``../../../escaped`` with ``--plot DIR`` writes nothing
+    """Security: a scenario named ``../../escaped`` with ``--plot DIR`` writes nothing
     outside DIR (it used to put every figure over one file beside DIR's parent)."""
     import subprocess
     import sys
@@ -151,7 +151,7 @@ def test_a_scenario_name_cannot_write_outside_the_plot_folder(tmp_path):
     figures = work / "figs" / "here"
     work.mkdir()
     before = set(tmp_path.rglob("*"))
-    for name in ("../../../escaped", "sub/dir", ".hidden"):
+    for name in ("../../escaped", "../../../escaped", "sub/dir", ".hidden"):
         (work / "evil.toml").write_text(SHORT.format(name=name))
         res = subprocess.run(
             [sys.executable, str(ROOT / "evaluate.py"), "--scenario-file", "evil.toml",
