@@ -1,11 +1,14 @@
 """Figures of the evaluator: the paper-style plots of a scenario and the Pareto view.
 
 matplotlib is imported inside each function (Agg backend), so importing the evaluator
-stays fast; every PNG is written through :func:`cable_env.bench.files.save_via`.
+stays fast; every PNG is written through :mod:`cable_env.bench.files` (a scenario's
+figures by ``save_via``, each name checked to stay in its folder; the Pareto view is
+rendered to bytes, so the leaderboard writes it in one set with its tables).
 """
 
 from __future__ import annotations
 
+import io
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -15,9 +18,11 @@ import numpy as np
 from cable_env.bench import files
 from cable_env.bench.stress import RMSE_LIMIT_M
 
-__all__ = ["plot_pareto", "plot_scenario"]
+__all__ = ["pareto_png", "plot_pareto", "plot_scenario"]
 
 ERROR_FLOOR_M = 1e-6  # lowest ‖e‖ drawn on the log axis, m
+# The figures of a scenario, each written as STEM_SCENARIO.png.
+FIGURE_STEMS = ("wind", "tracking_position", "tracking_velocity", "error", "tensions", "path3d")
 
 
 def plot_scenario(out_dir: str | Path, scenario: str, records: Mapping[str, Any]) -> list[Path]:
@@ -34,11 +39,13 @@ def plot_scenario(out_dir: str | Path, scenario: str, records: Mapping[str, Any]
     from matplotlib.figure import Figure
 
     out_dir = Path(out_dir)
+    # Every file name is checked before the first is written: none may leave out_dir.
+    names = {stem: files.file_in(out_dir, f"{stem}_{scenario}.png") for stem in FIGURE_STEMS}
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
 
     def save(fig: Figure, stem: str) -> None:
-        path = out_dir / f"{stem}_{scenario}.png"
+        path = names[stem]
         files.save_via(path, lambda tmp: fig.savefig(tmp, dpi=110))
         paths.append(path)
 
@@ -106,15 +113,23 @@ def plot_scenario(out_dir: str | Path, scenario: str, records: Mapping[str, Any]
 
 
 def plot_pareto(path: str | Path, tracking: Mapping[str, Mapping[str, Any]]) -> Path | None:
+    """Write :func:`pareto_png` to ``path``; returns it, or None when there is nothing to draw."""
+    png = pareto_png(tracking)
+    return None if png is None else files.write_atomic(path, png)
+
+
+def pareto_png(tracking: Mapping[str, Mapping[str, Any]]) -> bytes | None:
     """RMSE ratio against tension-variation ratio of every policy, with 95 % intervals.
 
+    The PNG is returned, not written, so that it can join the set of files that change
+    together (:func:`cable_env.bench.files.write_together`).
+
     Args:
-        path: the PNG to write.
         tracking: ``{policy: {"rmse_ratio_gmean", "rmse_ratio_ci95", "tv_ratio_gmean",
             "tv_ratio_ci95", "privileged"}}``; policies without ratios are left out.
 
     Returns:
-        The file written, or None when no policy has ratios (nothing to draw).
+        The PNG, or None when no policy has ratios (nothing to draw).
     """
     points = {p: v for p, v in tracking.items() if v.get("rmse_ratio_gmean") is not None}
     if not points:
@@ -158,24 +173,27 @@ def plot_pareto(path: str | Path, tracking: Mapping[str, Mapping[str, Any]]) -> 
         title="tracking track: accuracy against chattering (lower left is better; † privileged)",
     )
     ax.grid(True, which="both", lw=0.3)
-    return files.save_via(path, lambda tmp: fig.savefig(tmp, dpi=110))
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110)
+    return buffer.getvalue()
 
 
-def plot_fragility(
-    path: str | Path,
+def fragility_png(
     ladders: Mapping[str, Mapping[str, Any]],
     policies: Mapping[str, Mapping[str, Any]],
-) -> Path | None:
+) -> bytes | None:
     """Fragility curves: per ladder, RMSE (log axis) and failure rate against the level.
 
+    The PNG is returned, not written, so that it joins the set of files that change
+    together (:func:`cable_env.bench.files.write_together`).
+
     Args:
-        path: the PNG to write.
         ladders: ``{ladder: {"field", "levels", "feasibility_limit"}}`` (``leaderboard.json``).
         policies: ``{policy: {"privileged", "ladders": {ladder: {"rmse_m",
             "failure_rate", "tolerance"}}}}``, the stress track of each policy.
 
     Returns:
-        The file written, or None without ladders.
+        The PNG, or None without ladders.
     """
     if not ladders:
         return None
@@ -218,4 +236,6 @@ def plot_fragility(
         "the 1 cm tolerance)",
         fontsize=10,
     )
-    return files.save_via(path, lambda tmp: fig.savefig(tmp, dpi=90))
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=90)
+    return buffer.getvalue()

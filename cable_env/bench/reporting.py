@@ -16,18 +16,20 @@ import csv
 import io
 import json
 import platform
+import re
 from collections.abc import Mapping, Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 from cable_env.bench import files, metrics, scoring, stress
-from cable_env.bench.figures import plot_fragility, plot_pareto, plot_scenario
+from cable_env.bench.figures import fragility_png, pareto_png, plot_pareto, plot_scenario
 from cable_env.bench.provenance import git_sha
 from cable_env.bench.records import PolicyResult
 from cable_env.bench.webpage import leaderboard_page
 
 __all__ = [
+    "escape_markdown",
     "format_ladders",
     "format_table",
     "leaderboard_doc",
@@ -125,6 +127,19 @@ def format_ladders(result: PolicyResult) -> str:
 
 
 # ------------------------------------------------------------------ leaderboard
+# Markdown syntax a name could carry: each is printed escaped (CommonMark lets any ASCII
+# punctuation be escaped by a backslash; GFM tables split cells at an unescaped "|").
+_MARKDOWN_SPECIAL = re.compile(r"([\\`*_{}\[\]<>()#+!|~&$@])")
+_CONTROL_OR_SPACE = re.compile(r"[\s\x00-\x1f\x7f]+")
+
+
+def escape_markdown(text: object) -> str:
+    """``text`` as literal Markdown on one line: whitespace and control characters become
+    one space, Markdown, HTML and table syntax is backslash-escaped."""
+    line = _CONTROL_OR_SPACE.sub(" ", str(text)).strip()
+    return _MARKDOWN_SPECIAL.sub(r"\\\1", line)
+
+
 def leaderboard_doc(
     results: Mapping[str, PolicyResult], meta: Mapping[str, Any], seed: int = 0
 ) -> dict[str, Any]:
@@ -244,7 +259,8 @@ def _intro(doc: Mapping[str, Any]) -> str:
     episodes = next(iter(policies.values()))["episodes"]
     return (
         f"{len(scenarios)} scenarios ({counts}), seeds {seeds}, {episodes} episodes per "
-        f"policy, {meta.get('preset', 'tuned')} gains; git {str(meta['git_sha'])[:10]}. "
+        f"policy, {escape_markdown(meta.get('preset', 'tuned'))} gains; "
+        f"git {escape_markdown(str(meta['git_sha'])[:10])}. "
         "Tracks are assigned by the audit of each scenario (below), never by hand; "
         "intervals are 95 % stratified bootstrap intervals (seeds resampled within each "
         "scenario). Ranks: by the first column; values equal to three significant digits "
@@ -257,7 +273,7 @@ def _track_section(doc: Mapping[str, Any], track: scoring.Track) -> str:
     out = f"\n## {track.title}\n\n"
     if not names:
         return out + "No scenario of this run is in this track.\n"
-    out += f"Scenarios: {', '.join(names)}.\n\n"
+    out += f"Scenarios: {', '.join(map(escape_markdown, names))}.\n\n"
     out += track_table(doc, track.name)
     return out + (f"\n{track.note}\n" if track.note else "")
 
@@ -276,7 +292,7 @@ def track_table(doc: Mapping[str, Any], track_name: str) -> str:
         cells = [_with_ci(entry[h.key], entry[h.ci_key], h.fmt, h.scale) for h in track.headlines]
         rank = "—" if entry["rank"] is None else str(entry["rank"])
         marker = " †" if doc["policies"][p]["privileged"] else ""
-        out += f"| {rank} | {p}{marker} | " + " | ".join(cells) + " |\n"
+        out += f"| {rank} | {escape_markdown(p)}{marker} | " + " | ".join(cells) + " |\n"
     return out
 
 
@@ -287,7 +303,7 @@ def _audit_section(doc: Mapping[str, Any]) -> str:
     for name, e in doc["scenarios"].items():
         a = e["audit"]
         out += (
-            f"| {name} | {e['track']} | {a['min_margin_n']:.1f} "
+            f"| {escape_markdown(name)} | {e['track']} | {a['min_margin_n']:.1f} "
             f"| {a['infeasible_fraction']:.3f} |\n"
         )
     return out
@@ -318,8 +334,8 @@ def ladder_section(doc: Mapping[str, Any], level: int = 2) -> str:
         elif len(shown) == 1:
             bound += "; every policy alike"
         out += (
-            f"\n{'#' * (level + 1)} {name}: `{lad['field']}` from {levels[0]:g} to "
-            f"{levels[-1]:g}\n\n"
+            f"\n{'#' * (level + 1)} {escape_markdown(name)}: `{lad['field']}` from "
+            f"{levels[0]:g} to {levels[-1]:g}\n\n"
             f"Feasibility limit (audit): {'none' if limit is None else format(limit, 'g')}; "
             f"{bound}.\n\n"
         )
@@ -333,14 +349,14 @@ def ladder_section(doc: Mapping[str, Any], level: int = 2) -> str:
                 for r, f in zip(entry["rmse_m"], entry["failure_rate"], strict=True)
             ]
             marker = " †" if doc["policies"][p]["privileged"] else ""
-            out += f"| {p}{marker} | {tol} | " + " | ".join(cells) + " |\n"
+            out += f"| {escape_markdown(p)}{marker} | {tol} | " + " | ".join(cells) + " |\n"
     return out
 
 
 def _metric_section(doc: Mapping[str, Any], metric: metrics.Metric) -> str:
     order = doc["ranking"][scoring.TRACK_NAMES[0]]
     out = f"\n## {metric.header(long=True)} per scenario (mean over seeds)\n\n"
-    out += "| scenario | track | " + " | ".join(order) + " |\n"
+    out += "| scenario | track | " + " | ".join(map(escape_markdown, order)) + " |\n"
     out += "|---|---|" + "---:|" * len(order) + "\n"
     for name, e in doc["scenarios"].items():
         if e["track"] == "stress":  # the ladder levels: in their own section
@@ -350,7 +366,7 @@ def _metric_section(doc: Mapping[str, Any], metric: metrics.Metric) -> str:
                    metric.fmt)
             for p in order
         )  # fmt: skip
-        out += f"| {name} | {e['track']} | {cells} |\n"
+        out += f"| {escape_markdown(name)} | {e['track']} | {cells} |\n"
     return out
 
 
@@ -415,8 +431,8 @@ def write_leaderboard(
     ladders) into ``out_dir``.
 
     The four text files are views of one :func:`leaderboard_doc` (``doc``, if already
-    made from ``results`` and ``meta``) and are replaced together; the figures are
-    written just before them. Returns the paths.
+    made from ``results`` and ``meta``); they and the figures are replaced together.
+    Returns the paths.
     """
     doc = leaderboard_doc(results, meta) if doc is None else doc
     return write_leaderboard_views(out_dir, doc)
@@ -429,31 +445,29 @@ def write_leaderboard_views(out_dir: str | Path, doc: Mapping[str, Any]) -> list
     ``leaderboard.json`` this way; the JSON is written back unchanged.
     """
     out_dir = Path(out_dir)
-    pareto = plot_pareto(
-        out_dir / "pareto.png",
+    pareto = pareto_png(
         {
             p: {**e["tracks"]["tracking"], "privileged": e["privileged"]}
             for p, e in doc["policies"].items()
-        },
+        }
     )
-    fragility = plot_fragility(
-        out_dir / "fragility.png",
+    fragility = fragility_png(
         doc.get("ladders") or {},
         {
             p: {"ladders": {}, **e["tracks"].get("stress", {}), "privileged": e["privileged"]}
             for p, e in doc["policies"].items()
         },
     )
-    figures = {}
-    for figure in (pareto, fragility):  # a device written in place has no bytes
-        if figure is not None and figure.is_file():
-            figures[figure.name] = figure.read_bytes()
-    texts = {
+    pngs = {"pareto.png": pareto, "fragility.png": fragility}
+    figures = {name: png for name, png in pngs.items() if png is not None}
+    texts: dict[Path, str | bytes] = {
         out_dir / "leaderboard.md": _markdown(doc),
         out_dir / "leaderboard.csv": _csv(doc),
         out_dir / "leaderboard.json": json.dumps(doc, indent=2) + "\n",
         out_dir / "index.html": leaderboard_page(doc, figures),
     }
-    # The views of one result change together (a Ctrl-C cannot split them).
+    texts.update({out_dir / name: png for name, png in figures.items()})
+    # The views of one result and its figures change together: a Ctrl-C cannot split
+    # them, and a failed write (a full disk) leaves every one of them as it was.
     files.write_together(texts)
-    return [*texts, *(f for f in (pareto, fragility) if f is not None)]
+    return list(texts)
