@@ -41,7 +41,8 @@ from pathlib import Path
 from typing import Any
 
 from cable_env import scenarios
-from cable_env.inputs import InputError, read_text
+from cable_env.identity import scenario_hash
+from cable_env.inputs import InputError, name_problem, read_text
 from cable_env.scenarios import SPLITS, Scenario, ScenarioError, scenario_from_dict
 
 __all__ = [
@@ -118,11 +119,16 @@ class Ladder:
             return scenario_from_dict(doc, source=self.source, ladder=self.name)
         except ScenarioError as exc:
             message = str(exc).removeprefix(f"{self.source}: ")
-            if f"field '{self.field}': unknown field" in message:
-                raise ScenarioError(
-                    f"{self.source}: field 'ladder.field': {self.field!r} is not a field of the "
-                    f"scenario ({message})"
-                ) from None
+            for path, key in [(self.field, "ladder.field")] + [
+                (p, f"ladder.follow.{p}") for p in self.follow
+            ]:
+                # An unknown key on the path (the leaf or a table above it) is the path's fault.
+                prefixes = [".".join(path.split(".")[: i + 1]) for i in range(path.count(".") + 1)]
+                if any(f"field '{pre}': unknown field" in message for pre in prefixes):
+                    raise ScenarioError(
+                        f"{self.source}: field '{key}': {path!r} is not a field of the "
+                        f"scenario ({message})"
+                    ) from None
             raise ScenarioError(f"{where}: {message}") from None
 
 
@@ -219,10 +225,11 @@ def ladder_from_dict(
     # The base on its own must be a valid scenario: its errors name its own fields.
     base_scenario = scenario_from_dict(rest, source=source)
     name = table.get("name", base_scenario.name)
-    if not isinstance(name, str) or not name.strip() or "@" in name:
-        raise ScenarioError(
-            f"{source}: field 'ladder.name': a non-empty string without '@', got {name!r}"
-        )
+    problem = name_problem(name)
+    if problem is None and "@" in name:
+        problem = "must not hold '@' (it separates a ladder's name from a level's)"
+    if problem is not None:
+        raise ScenarioError(f"{source}: field 'ladder.name': {name!r} {problem}")
     if "field" not in table:
         raise ScenarioError(f"{source}: field 'ladder.field': is required")
     path = _check_path(table["field"], source, "ladder.field")
@@ -274,7 +281,25 @@ def ladder_from_dict(
         source=source,
     )
     ladder.scenarios  # noqa: B018  (builds and checks every level now)
+    _check_not_a_builtin(ladder, source)
     return ladder
+
+
+def _check_not_a_builtin(ladder: Ladder, source: str) -> None:
+    """A file may hold a built-in ladder itself, not another ladder under its name: its
+    levels would share names with the built-in's and mean other episodes."""
+    _load_builtins()
+    builtin = _LADDERS.get(ladder.name)
+    if builtin is None:
+        return
+    same = [scenario_hash(s) for s in ladder.scenarios] == [
+        scenario_hash(s) for s in builtin.scenarios
+    ]
+    if not same:
+        raise ScenarioError(
+            f"{source}: field 'ladder.name': {ladder.name!r} is a built-in ladder's name "
+            "(its levels would be mistaken for the built-in's); choose another name"
+        )
 
 
 def _parse(path: str | Path, what: str) -> dict[str, Any]:

@@ -638,7 +638,8 @@ def set_level_lookup(lookup: Callable[[str], Scenario]) -> None:
 
 
 def scenario_document(name: str) -> dict[str, Any]:
-    """A copy of the TOML document a built-in scenario was read from (a ladder's base)."""
+    """A copy of the TOML document a built-in scenario file holds (a ladder's base), even
+    when a scenario registered later took its name."""
     _load_builtins()
     if name not in _DOCUMENTS:
         get_scenario(name)  # an unknown name: the registry's own error
@@ -657,8 +658,7 @@ def register_scenario(scenario: ScenarioLike, overwrite: bool = False) -> None:
         )
     if scenario.name in _REGISTRY and not overwrite:
         raise ScenarioError(f"scenario {scenario.name!r} is already registered")
-    _REGISTRY[scenario.name] = scenario
-    _DOCUMENTS.pop(scenario.name, None)
+    _REGISTRY[scenario.name] = scenario  # the built-in ladders keep their files' bases
 
 
 def scenario_names(split: str | None = None) -> list[str]:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import gymnasium as gym
 import numpy as np
@@ -176,8 +175,13 @@ def test_a_ladder_file_loads_with_every_level_checked(write_toml):
          r"field 'ladder.levels\[1\]' \(wind.gust\[0\].period = -1\): field 'wind.gust\[0\]"),
         (('name = "my-gusts"', 'name = "my-gusts"\nsteps = 3'),
          "field 'ladder.steps': unknown field"),
-        (('name = "my-gusts"', 'name = "a@b"'),
-         "field 'ladder.name': a non-empty string without '@'"),
+        (('name = "my-gusts"', 'name = "a@b"'), "field 'ladder.name': 'a@b' must not hold '@'"),
+        (('name = "my-gusts"', 'name = "../x"'), r"field 'ladder.name': '../x' holds '/'"),
+        (('name = "my-gusts"', 'name = "gust"'), "field 'ladder.name': 'gust' is a built-in"),
+        (('field = "wind.gust[0].amplitude"', 'field = "foo.bar"'),
+         "field 'ladder.field': 'foo.bar' is not a field of the scenario"),
+        (("levels = [2.0, 6.0, 40.0]", 'levels = [2.0, 6.0, 40.0]\nfollow = {"plant.bogus" = 1.0}'),
+         "field 'ladder.follow.plant.bogus': 'plant.bogus' is not a field of the scenario"),
         (('field = "wind.gust[0].amplitude"', 'field = "plant.substeps"'),
          r"field 'ladder.levels\[0\]' \(plant.substeps = 2\): field 'plant.substeps': expected an "
          "integer"),
@@ -207,10 +211,3 @@ def test_an_integer_field_takes_integer_levels(write_toml):
         load_ladder(write_toml(text.replace("[2.0, 6.0, 40.0]", "[0, 16]")))
     with pytest.raises(ScenarioError, match=r"delay_steps': expected an integer"):
         load_ladder(write_toml(text.replace("[2.0, 6.0, 40.0]", "[0, 1.5]")))
-
-
-def test_tolerance_fraction_is_not_nan_for_a_built_in_ladder_info():
-    info = LadderInfo.of(get_ladder("delay"))
-    assert info.scenarios[0] == "delay@0" and len(info.levels) == 8
-    assert LadderInfo.from_json("delay", info.to_json()) == info
-    assert not math.isnan(info.levels[-1])

@@ -15,11 +15,13 @@ from cable_env.scenarios import ScenarioError, get_scenario, scenario_from_dict
 from cable_env.sim.params import SensorParams
 from cable_env.vector_env import CableRobotVectorEnv
 
-DELAYED = ("position", "velocity", "tensions")  # measured; the reference is not delayed
-HOVER = {
-    "name": "hover-noisy",
+# The whole observation: the measurements and the reference of their step.
+DELAYED = ("error", "error_rate", "position", "velocity", "ref_velocity", "ref_acceleration",
+           "tensions")  # fmt: skip
+HOVER = {  # the payload held still (open loop) while the circle's reference moves on
+    "name": "circle-noisy",
     "duration": 1.0,
-    "trajectory": "hover",
+    "trajectory": "circle",
     "wind": {"base": 4.0, "gust": [{"start": 0.2, "period": 0.5, "amplitude": 3.0}]},
     "sensor": {"position_std": 0.001, "velocity_std": 0.01, "tension_std": 0.3},
 }
@@ -46,7 +48,7 @@ def _open_loop_run(k: int, steps: int = 60):
         obs, _, terminated, truncated, info = env.step(action.astype(np.float32))
         assert not (terminated or truncated)
         observed.append(decode_observation(obs))
-        true.append(info["q"])
+        true.append(np.concatenate([info["q"], info["q_ref"], [info["error_m"]]]))
     return observed, np.array(true)
 
 
@@ -54,17 +56,18 @@ def _open_loop_run(k: int, steps: int = 60):
 def test_a_delayed_observation_is_the_undelayed_one_k_steps_earlier(k):
     now, true_now = _open_loop_run(0)
     late, true_late = _open_loop_run(k)
-    np.testing.assert_array_equal(true_late, true_now)  # the plant is the same
+    # The plant, its reference and the true error (info) are the same, and current.
+    np.testing.assert_array_equal(true_late, true_now)
     for t in range(len(now)):
         for name in DELAYED:
             np.testing.assert_allclose(
                 late[t][name], now[max(t - k, 0)][name], rtol=0, atol=1e-6,
                 err_msg=f"{name} at step {t} with delay {k}",
             )  # fmt: skip
-        # The reference is known now: it is never delayed.
-        np.testing.assert_array_equal(late[t]["ref_velocity"], now[t]["ref_velocity"])
     # Not trivially equal: the measurement moves from step to step.
     assert np.abs(now[10]["position"] - now[10 - k]["position"]).max() > 1e-4
+    assert np.abs(now[10]["tensions"] - now[10 - k]["tensions"]).max() > 1e-2
+    assert np.abs(now[10]["ref_velocity"] - now[10 - k]["ref_velocity"]).max() > 1e-4
 
 
 def test_the_vector_env_delays_each_robot_alike():

@@ -257,7 +257,17 @@ def merge(args: argparse.Namespace, make_policy: running.PolicyFactory, names: l
         raise ValueError("--merge goes with --leaderboard (it adds an entry to one)")
     given = [
         f"--{k.replace('_', '-')}"
-        for k in ("policies", "scenario", "scenario_file", "split", "seeds", "model", "ray")
+        for k in (
+            "policies",
+            "scenario",
+            "scenario_file",
+            "ladder",
+            "ladder_file",
+            "split",
+            "seeds",
+            "model",
+            "ray",
+        )
         if getattr(args, k, None) not in (None, False)
     ]
     if given:

@@ -180,6 +180,11 @@ def _scenarios(args: argparse.Namespace, default_split: str | None) -> tuple[lis
     # Every --scenario-file is a file, whatever its suffix (--scenario takes names, and
     # .toml paths as it always has).
     chosen = [(resolve_scenario(n), f"--scenario {n}") for n in names]
+    # A ladder's level named on its own is a standalone scenario: the audit gives its track.
+    chosen = [
+        (dataclasses.replace(spec, ladder=None) if getattr(spec, "ladder", None) else spec, where)
+        for spec, where in chosen
+    ]
     ladders: list[tuple[Ladder, str]] = [(get_ladder(n), f"--ladder {n}") for n in ladder_given]
     for path in paths:
         spec = read_scenario_file(path)

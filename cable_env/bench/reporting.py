@@ -182,6 +182,12 @@ def leaderboard_doc(
         seeds={p: {s.name: list(s.seeds) for s in r.scenarios} for p, r in results.items()},
         ladders=first.ladders,
     )
+    for policy, res in results.items():
+        if res.ladders != first.ladders:
+            raise ValueError(
+                f"policy {policy!r} was scored on other ladders than {first_name!r} "
+                f"({[x.name for x in res.ladders]} against {[x.name for x in first.ladders]})"
+            )
     ladders = {}
     for lad in first.ladders:
         limit, index = stress.feasibility(lad, scenarios)
@@ -324,13 +330,16 @@ def ladder_section(doc: Mapping[str, Any], level: int = 2) -> str:
         limit = lad["feasibility_limit"]
         tols = [doc["policies"][p]["tracks"]["stress"]["ladders"][name]["tolerance_index"]
                 for p in order if not doc["policies"][p]["privileged"]]  # fmt: skip
-        shown = sorted({-1 if t is None else t for t in tols})
+        shown = sorted({-1 if t is None else t for t in tols}) or [-1]
         levels = lad["levels"]
         span = ", ".join("none" if t < 0 else f"{levels[t]:g}" for t in (shown[0], shown[-1]))
         bound = f"tolerances (not privileged) from {span.replace(', ', ' to ')}"
         limit_index = lad["feasibility_index"]
-        if limit_index is not None and limit_index < len(levels) - 1 and shown[-1] <= limit_index:
-            bound += "; bound by physics: no policy is tolerated past the feasibility limit"
+        if limit_index is not None and limit_index < len(levels) - 1 and shown[-1] == limit_index:
+            bound += (
+                "; bound by physics: the best are tolerated up to the feasibility limit, "
+                "none past it"
+            )
         elif len(shown) == 1:
             bound += "; every policy alike"
         out += (

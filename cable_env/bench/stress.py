@@ -56,7 +56,7 @@ class LadderInfo:
         return cls(
             str(name),
             str(doc["field"]),
-            tuple(float(v) for v in doc["levels"]),
+            tuple(v if isinstance(v, int) else float(v) for v in doc["levels"]),
             tuple(str(s) for s in doc["scenarios"]),
         )
 

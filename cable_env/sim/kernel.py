@@ -46,11 +46,12 @@ def measure_one(s, e, nz, ref, o, step):
     """The true and the measured state of row ``s``, and the reference ``ref``, into ``o``.
 
     The sensors add the episode's white noise (standard normals ``nz`` scaled by the
-    episode row's standard deviations). The measurement of control step ``step`` goes
-    into the state's ring of past measurements, and the one of step ``step − k`` comes
-    out (the episode's sensor delay k; before step k, the first measurement of the
-    episode): that is what the output reports as measured and what the wrench-mode
-    allocator keeps.
+    episode row's standard deviations). The measurement of control step ``step``, with
+    the reference of that step, goes into the state's ring of past observations, and
+    the one of step ``step − k`` comes out (the episode's sensor delay k; before step k,
+    the first of the episode): the whole observation arrives k steps late. That is what
+    the output reports as measured (and the reference beside it) and what the
+    wrench-mode allocator keeps; the true state and reference stay current.
     """
     size = L.MAX_DELAY_STEPS + 1
     k = int(step)
@@ -60,6 +61,8 @@ def measure_one(s, e, nz, ref, o, step):
         s[put + 3 + j] = s[L.S_QD + j] + e[L.E_VEL_STD] * nz[L.N_VEL + j]
     for c in range(4):
         s[put + 6 + c] = s[L.S_T + c] + e[L.E_TEN_STD] * nz[L.N_TEN + c]
+    for j in range(9):
+        s[put + 10 + j] = ref[j]
     get = L.S_MEAS_HIST + (max(k - int(e[L.E_DELAY]), 0) % size) * L.MEAS_SIZE
     for j in range(3):
         qm = s[get + j]
@@ -71,6 +74,8 @@ def measure_one(s, e, nz, ref, o, step):
         o[L.O_QREF + j] = ref[j]
         o[L.O_QDREF + j] = ref[3 + j]
         o[L.O_QDDREF + j] = ref[6 + j]
+    for j in range(9):
+        o[L.O_REFMEAS + j] = s[get + 10 + j]
     for c in range(4):
         o[L.O_TMEAS + c] = s[get + 6 + c]
         o[L.O_T + c] = s[L.S_T + c]

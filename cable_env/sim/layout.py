@@ -158,7 +158,7 @@ EPISODE = Layout(
 # Sensor delay: a measurement (position 3, velocity 3, tensions 4) is kept this many
 # control steps; [sensor] delay_steps may be at most MAX_DELAY_STEPS.
 MAX_DELAY_STEPS = 15
-MEAS_SIZE = 10
+MEAS_SIZE = 19  # q, q̇, T measured; q_d, q̇_d, q̈_d of the same step
 
 # State row: what the simulation integrates and remembers between steps.
 STATE = Layout(
@@ -175,7 +175,8 @@ STATE = Layout(
             "meas_hist",
             (MAX_DELAY_STEPS + 1) * MEAS_SIZE,
             "m, m/s, N",
-            "ring of the last MAX_DELAY_STEPS + 1 measurements (q, q̇, T), slot = step mod size",
+            "ring of the last MAX_DELAY_STEPS + 1 observations (measured q, q̇, T and the "
+            "reference q_d, q̇_d, q̈_d of their step), slot = step mod size",
         ),
     ),
 )
@@ -296,6 +297,7 @@ OUTPUT = Layout(
         Field("qmeas", 3, "m", "measured position"),
         Field("qdmeas", 3, "m/s", "measured velocity"),
         Field("tmeas", 4, "N", "measured applied tensions"),
+        Field("refmeas", 9, "m, m/s, m/s²", "q_d, q̇_d, q̈_d of the measurement's step"),
         Field("cmd_change", 1, "N", "Σ_k |T_cmd,k − T_cmd,k(previous step)|"),
         Field("reward", 1, "", "written by the task layer"),
         Field("terminated", 1, "", "written by the task layer"),

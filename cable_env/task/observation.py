@@ -4,7 +4,8 @@ Declared once in :data:`OBSERVATION` (name, width, unit, scaling, bound); the of
 (``OBS_ERROR`` …), the Box bounds, the decoding into SI units and the table below are
 derived from it. The values come from the physics' output row
 (:data:`cable_env.sim.layout.OUTPUT`): the measured position, velocity and tensions
-(with the scenario's sensor noise) and the reference.
+(with the scenario's sensor noise) and the reference of the same step: a sensor delay
+(``[sensor] delay_steps``) delays the whole observation.
 
 {table}
 
@@ -129,11 +130,13 @@ def observe_one(o, ob):
     for j in range(3):
         qm = o[L.O_QMEAS + j]
         vm = o[L.O_QDMEAS + j]
-        ob[OBS_ERROR + j] = _bounded(o[L.O_QREF + j] - qm, _LIM_ERROR)
-        ob[OBS_ERROR_RATE + j] = _bounded(o[L.O_QDREF + j] - vm, _LIM_ERROR_RATE)
+        # The reference of the measurement's own step (the sensor delay delays both).
+        qr, vr, ar = o[L.O_REFMEAS + j], o[L.O_REFMEAS + 3 + j], o[L.O_REFMEAS + 6 + j]
+        ob[OBS_ERROR + j] = _bounded(qr - qm, _LIM_ERROR)
+        ob[OBS_ERROR_RATE + j] = _bounded(vr - vm, _LIM_ERROR_RATE)
         ob[OBS_POSITION + j] = _bounded(qm * POS_SCALE, _LIM_POSITION)
         ob[OBS_VELOCITY + j] = _bounded(vm, _LIM_VELOCITY)
-        ob[OBS_REF_VELOCITY + j] = _bounded(o[L.O_QDREF + j], _LIM_REF_VELOCITY)
-        ob[OBS_REF_ACCELERATION + j] = _bounded(o[L.O_QDDREF + j], _LIM_REF_ACCELERATION)
+        ob[OBS_REF_VELOCITY + j] = _bounded(vr, _LIM_REF_VELOCITY)
+        ob[OBS_REF_ACCELERATION + j] = _bounded(ar, _LIM_REF_ACCELERATION)
     for k in range(4):
         ob[OBS_TENSIONS + k] = _bounded(o[L.O_TMEAS + k] * TENSION_SCALE, _LIM_TENSIONS)
