@@ -74,6 +74,7 @@ __all__ = [
     "ObservationTerm",
     "ResidualConfig",
     "ResidualCore",
+    "make_base",
     "observation_table",
     "residual_action_space",
 ]
@@ -85,6 +86,7 @@ EXTRA_LIMIT = 10.0  # bound of the rescaled and the extra observation groups
 FINE_ERROR_GAIN = 1000.0  # 1/m: the fine error group is in mm (MSMC tracks to < 1 mm)
 FINE_RATE_GAIN = 100.0  # s/m: and its rate in cm/s
 RESIDUAL_SCALE = 20.0  # N per unit of residual action: the default, and legacy models'
+DEFAULT_BASE = "msmc"  # the base law of the residual: the default, and legacy models'
 
 
 @dataclass(frozen=True)
@@ -101,6 +103,9 @@ class ResidualConfig:
     log_error: float = 0.0  # m; e0 of the reward term −log(1 + ‖e‖/e0) (0: none)
     history: int = 0  # past (error, d̂) pairs in the observation
     history_stride: int = 1  # control steps between history entries
+    # The registered policy the residual corrects: a non-privileged force law (its
+    # desired force u and estimate d̂ are in the observation; the residual adds to u).
+    base: str = DEFAULT_BASE
 
     def __post_init__(self) -> None:
         for name in ("scale", "filter_tau", "rate_limit", "rate_weight", "log_error"):
@@ -115,6 +120,8 @@ class ResidualConfig:
         for name in ("previous_residual", "fine_error", "command_lag"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        if not isinstance(self.base, str) or not self.base:
+            raise ValueError(f"residual base must be a policy name, got {self.base!r}")
         for name, low in (("history", 0), ("history_stride", 1)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
@@ -367,6 +374,33 @@ def residual_action_space() -> spaces.Box:
     return spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
 
 
+def make_base(name: str, params: PlantParams, dt: float) -> Any:
+    """The residual's base law ``name``: a registered, non-privileged force law.
+
+    Raises:
+        ValueError: an unknown name, a privileged policy (it reads the true wind, which
+            a deployed residual cannot), or a policy without a force law to add to (MPC
+            optimises tensions directly).
+    """
+    try:
+        base = make_policy(name, params=params, dt=dt)
+    except (KeyError, ValueError) as exc:
+        raise ValueError(f"residual base {name!r}: {exc}") from None
+    if getattr(base, "privileged", False):
+        raise ValueError(
+            f"residual base {name!r} is privileged (it reads the true wind or plant); a "
+            "deployed residual reads observations only"
+        )
+    needed = ("desired_force", "tension_action", "last_estimate", "last_feasible")
+    if not all(hasattr(base, attr) for attr in needed):
+        raise ValueError(
+            f"residual base {name!r} has no force law (desired_force, tension_action) for "
+            "the residual to add to; bases: the force laws msmc, smc-dob, pd-dob, pid-dob, "
+            "msmc-nodob, smc, pd, pid, ctc"
+        )
+    return base
+
+
 class ResidualCore:
     """MSMC plus a shaped force residual, for a batch of robots.
 
@@ -379,7 +413,7 @@ class ResidualCore:
         self.config = config
         self.scale = config.scale
         self.dt = float(dt)
-        self.base = make_policy("msmc", params=params, dt=dt)
+        self.base = make_base(config.base, params, dt)
         self.beta = math.exp(-dt / config.filter_tau) if config.filter_tau > 0 else 0.0
         self.step_limit = config.rate_limit * dt if config.rate_limit > 0 else math.inf
         self.terms = config.observation_terms()

@@ -53,7 +53,7 @@ from agents.residual import (
     algorithm_class,
     zero_last_layer,
 )
-from agents.residual_env import LEGACY_CONFIG, ResidualConfig
+from agents.residual_env import LEGACY_CONFIG, ResidualConfig, make_base
 from agents.sb3_settings import sb3_kwargs
 from agents.smoothness import CapsConfig, install_caps
 from cable_env.bench.evaluation import rollout
@@ -187,11 +187,14 @@ def residual_config(cfg: dict[str, Any], where: str = "config") -> ResidualConfi
     if "scale" in block:
         raise ValueError(f"{where}: set the scale as residual_scale, not residual.scale")
     try:
-        return ResidualConfig.from_mapping(
+        config = ResidualConfig.from_mapping(
             {"scale": cfg.get("residual_scale", RESIDUAL_SCALE), **block}, LEGACY_CONFIG
         )
+        plant = PlantParams()
+        make_base(config.base, plant, plant.dt)  # a base the residual can correct
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{where}: {exc}") from None
+    return config
 
 
 def train_scenarios(cfg: dict[str, Any], where: str = "config") -> list[str]:
@@ -631,7 +634,7 @@ def _model(
     shaping = residual_config(cfg)
     model.residual_config = {
         "residual_scale": shaping.scale,
-        "base": "msmc",
+        "base": shaping.base,
         "residual": asdict(shaping),
     }
     return model

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 from dataclasses import replace
@@ -63,10 +64,11 @@ def test_registered_env_passes_gymnasium_and_sb3_checkers(config):
     assert obs.shape == (3, 49) and venv.observation_space.contains(obs)
 
 
-def _msmc_reference(mode: AutoresetMode, steps: int):
-    """MSMC on the plain vector env: observations, commanded tensions and rewards."""
+def _msmc_reference(mode: AutoresetMode, steps: int, base: str = "msmc"):
+    """The base law (MSMC) on the plain vector env: observations, commanded tensions and
+    rewards."""
     env = CableRobotVectorEnv(2, scenario=SHORT, autoreset_mode=mode)
-    policy = make_policy("msmc", params=env.nominal_params, dt=env.dt)
+    policy = make_policy(base, params=env.nominal_params, dt=env.dt)
     obs, _ = env.reset(seed=[3, 8])
     start = np.ones(2, dtype=bool)
     done = np.zeros(2, dtype=bool)
@@ -104,6 +106,38 @@ def test_zero_residual_is_msmc_bit_for_bit_through_autoresets(mode, config):
         np.testing.assert_array_equal(info["residual_force"], 0.0)
         ends += int(done_ref.sum())
     assert ends >= 4
+
+
+@pytest.mark.parametrize("base", ["pd-dob", "smc-dob"])
+def test_a_zero_residual_on_another_base_is_that_base_bit_for_bit(base):
+    """The base option: the residual starts exactly at the chosen base law."""
+    mode = AutoresetMode.NEXT_STEP
+    reference = _msmc_reference(mode, 60, base=base)
+    config = dataclasses.replace(SHAPED, base=base)
+    env = CableRobotResidualVectorEnv(
+        2, scenario=SHORT, config=config, task=PLAIN_TASK, autoreset_mode=mode
+    )
+    env.reset(seed=[3, 8])
+    for obs_ref, cmd_ref, reward_ref, _ in reference:
+        obs, reward, *_, info = env.step(np.zeros((2, 3), dtype=np.float32))
+        np.testing.assert_array_equal(obs[:, 6:22], obs_ref[:, 6:22])
+        np.testing.assert_array_equal(info["tensions_cmd"], cmd_ref)
+        np.testing.assert_array_equal(reward, reward_ref)
+    msmc = _msmc_reference(mode, 60)
+    assert any(not np.array_equal(a[1], b[1]) for a, b in zip(reference, msmc, strict=True))
+
+
+@pytest.mark.parametrize(
+    ("base", "needle"),
+    [
+        ("mpc", "residual base 'mpc' has no force law"),
+        ("oracle", "residual base 'oracle' is privileged"),
+        ("nope", "residual base 'nope': unknown policy 'nope'"),
+    ],
+)
+def test_a_base_without_a_force_law_or_privileged_is_refused(base, needle):
+    with pytest.raises(ValueError, match=needle):
+        CableRobotResidualEnv("paper", config={"base": base})
 
 
 def _first_forces(monkeypatch, config, action):

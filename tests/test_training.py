@@ -33,6 +33,8 @@ from clitools import ROOT, file_mode
         ({"hyperparameters": {"learning_rate": "fast"}},
          "hyperparameters: learning_rate must be a finite number, got 'fast'"),
         ({"hyperparameters": {"gamma": 5}}, "hyperparameters: gamma must be in [0, 1], got 5"),
+        ({"residual": {"base": "mpc"}}, "residual base 'mpc' has no force law"),
+        ({"residual": {"base": "mpc-oracle"}}, "residual base 'mpc-oracle' is privileged"),
         ({"hyperparameters": {"n_epochs": 2.5}}, "n_epochs must be an integer, got 2.5"),
         ({"hyperparameters": {"normalize_advantage": 1}}, "must be true or false, got 1"),
         ({"hyperparameters": {"rollout_buffer_class": "x"}}, "takes a Python object"),
@@ -484,3 +486,30 @@ def test_resume_falls_back_past_a_truncated_newest_checkpoint(tmp_path, capsys):
     assert len(err) == 1 and err[0].startswith(f"warning: skipping unreadable checkpoint {newest}")
     middle.write_bytes(b"")
     assert readable_checkpoints(tmp_path)[0][1] == 100
+
+
+def test_a_residual_on_another_base_trains_and_scores_on_that_base(tmp_path, tiny_training_config):
+    """``residual: {base: pd-dob}``: the saved model carries its base, and the residual
+    policy built from it acts as pd-dob plus the (zero-initialised) residual."""
+    from agents.residual import load_residual_policy, saved_residual_config
+    from agents.training import TrainArgs, train
+    from baselines import make_policy
+    from cable_env.vector_env import CableRobotVectorEnv
+
+    out = tmp_path / "run"
+    cfg = tiny_training_config("ppo", name="cfg", residual={"base": "pd-dob"})
+    train(TrainArgs("ppo", 200, 0, out, config=cfg, progress=False))
+    envs = CableRobotVectorEnv(2, scenario="paper")
+    policy = load_residual_policy(out / "model.zip", envs.nominal_params, envs.dt)
+    assert saved_residual_config(policy.model).base == "pd-dob"
+    assert policy.core.base.name == "pd-dob"
+    base = make_policy("pd-dob", params=envs.nominal_params, dt=envs.dt)
+    obs, _ = envs.reset(seed=[0, 1])
+    policy.reset(2)
+    base.reset(2)
+    # The residual policy's base force is pd-dob's, step for step, whatever the residual.
+    for _ in range(5):
+        policy.predict(obs)
+        b = base.predict(obs)
+        np.testing.assert_array_equal(policy.core.base_force, base.last_force)
+        obs, *_ = envs.step(b)
