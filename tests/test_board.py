@@ -156,10 +156,11 @@ def test_md_csv_and_json_agree(tmp_path):
         assert float(r["rmse_m[calm]"]) == calm
     # The Markdown leads with the tracking table, then reaching, survival, audit, scenarios.
     heads = [line for line in md.splitlines() if line.startswith("## ")]
-    assert [h.split(":")[0] for h in heads[:4]] == [
+    assert [h.split(":")[0] for h in heads[:5]] == [
         "## Tracking track",
         "## Reaching track",
         "## Survival track",
+        "## Stress track",
         "## Audit",
     ]
     tracking_table = md.split("## Tracking track")[1].split("## Reaching")[0]

@@ -110,7 +110,7 @@ def test_repeated_flags_accumulate(tmp_path):
             "--seeds", "4", "5",
         ]
     )  # fmt: skip
-    assert [s.name for s in _scenarios(args, None)] == ["calm", "eog", "a", "b"]
+    assert [s.name for s in _scenarios(args, None)[0]] == ["calm", "eog", "a", "b"]
     assert _seeds(args) == [0, 4, 5]
 
 
