@@ -211,3 +211,30 @@ def test_an_integer_field_takes_integer_levels(write_toml):
         load_ladder(write_toml(text.replace("[2.0, 6.0, 40.0]", "[0, 16]")))
     with pytest.raises(ScenarioError, match=r"delay_steps': expected an integer"):
         load_ladder(write_toml(text.replace("[2.0, 6.0, 40.0]", "[0, 1.5]")))
+
+
+def test_the_committed_leaderboard_holds_the_six_ladders_with_the_audits_limits():
+    """The stress section of ``leaderboard/leaderboard.json``: the six test ladders, each
+    level audited as a fresh audit finds it, and the feasibility limit the highest level
+    whose every seed keeps a margin ≥ 0."""
+    import json
+
+    from clitools import ROOT
+
+    doc = json.loads((ROOT / "leaderboard" / "leaderboard.json").read_text())
+    assert sorted(doc["ladders"]) == TEST_LADDERS
+    seeds = doc["meta"]["seeds"]
+    for name, entry in doc["ladders"].items():
+        lad = get_ladder(name)
+        assert entry["scenarios"] == lad.names and entry["levels"] == list(lad.levels)
+        audits = [audit_scenario(s, seeds) for s in lad.scenarios]
+        margins = [doc["scenarios"][n]["audit"]["min_margin_n"] for n in lad.names]
+        assert margins == pytest.approx([a.min_margin_n for a in audits], rel=1e-9)
+        feasible = [
+            i for i, a in enumerate(audits) if all(np.all(s.margin_n >= 0) for s in a.per_seed)
+        ]
+        expected = lad.levels[feasible[-1]] if feasible else None
+        assert entry["feasibility_limit"] == expected, name
+        for policy in doc["policies"].values():
+            curve = policy["tracks"]["stress"]["ladders"][name]
+            assert len(curve["rmse_m"]) == len(curve["failure_rate"]) == len(lad.levels)
