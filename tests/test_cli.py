@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
+from clitools import evaluate_in_process, one_error_line
 
 ROOT = Path(__file__).resolve().parent.parent
 EVALUATE = ROOT / "evaluate.py"
@@ -32,11 +33,14 @@ def test_default_run_prints_the_msmc_table(tmp_path):
     assert "RMSE [mm]" in res.stdout
 
 
-def test_json_layout_and_same_seeds_same_numbers(tmp_path):
+def test_json_layout_and_same_seeds_same_numbers(tmp_path, monkeypatch, capsys):
     args = ("--policy", "smc", "--scenario", "paper", "crosswind", "--seeds", "0", "1")
-    for name in ("a.json", "b.json"):
-        res = run(*args, "--json", name, cwd=tmp_path)
-        assert res.returncode == 0, res.stderr
+    # One run in a fresh interpreter, one in this (used) one: no state of the process counts.
+    res = run(*args, "--json", "a.json", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    monkeypatch.chdir(tmp_path)
+    status, _, err = evaluate_in_process(capsys, *args, "--json", "b.json")
+    assert status == 0, err
     a = json.loads((tmp_path / "a.json").read_text())
     b = json.loads((tmp_path / "b.json").read_text())
     assert a["policy"] == "smc"
@@ -75,14 +79,17 @@ def test_json_layout_and_same_seeds_same_numbers(tmp_path):
     assert a["per_scenario"] == b["per_scenario"]
 
 
-def test_scenario_file_and_plots(tmp_path):
+def test_scenario_file_and_plots(tmp_path, monkeypatch, capsys):
     (tmp_path / "gusty.toml").write_text(
         'name = "gusty"\nduration = 3.0\n[wind]\nbase = 4.0\n[[wind.gust]]\n'
         "start = 1.0\nperiod = 1.0\namplitude = 5.0\n"
     )
-    res = run("--scenario-file", "gusty.toml", "--seeds", "3", "--plot", "figs", cwd=tmp_path)
-    assert res.returncode == 0, res.stderr
-    assert "gusty" in res.stdout
+    monkeypatch.chdir(tmp_path)
+    status, out, err = evaluate_in_process(
+        capsys, "--scenario-file", "gusty.toml", "--seeds", "3", "--plot", "figs"
+    )
+    assert status == 0, err
+    assert "gusty" in out
     names = sorted(p.name for p in (tmp_path / "figs").iterdir())
     assert names == sorted(
         f"{k}_gusty.png"
@@ -91,27 +98,21 @@ def test_scenario_file_and_plots(tmp_path):
     assert all((tmp_path / "figs" / n).stat().st_size > 10_000 for n in names)
 
 
-def test_leaderboard_writes_three_files(tmp_path):
-    res = run("--leaderboard", "--scenario", "paper", "--seeds", "0", "--out", "lb", cwd=tmp_path)
-    assert res.returncode == 0, res.stderr
-    subset = run(
-        "--leaderboard",
-        "--scenario",
-        "eog",
-        "--seeds",
-        "0",
-        "--policies",
-        "pd",
-        "smc",
-        "--out",
-        "lb2",
-        cwd=tmp_path,
+def test_leaderboard_writes_three_files(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    status, _, err = evaluate_in_process(
+        capsys, "--leaderboard", "--scenario", "paper", "--seeds", "0", "--out", "lb"
     )
-    assert subset.returncode == 0, subset.stderr
+    assert status == 0, err
+    status, subset, err = evaluate_in_process(
+        capsys, "--leaderboard", "--scenario", "eog", "--seeds", "0", "--policies", "pd", "smc",
+        "--out", "lb2",
+    )  # fmt: skip
+    assert status == 0, err
     doc2 = json.loads((tmp_path / "lb2" / "leaderboard.json").read_text())
     # msmc joins as the reference of the ratios (eog is a tracking scenario).
     assert set(doc2["policies"]) == {"pd", "smc", "msmc"}
-    assert "added the reference policies msmc" in subset.stdout
+    assert "added the reference policies msmc" in subset
     md = (tmp_path / "lb" / "leaderboard.md").read_text()
     csv = (tmp_path / "lb" / "leaderboard.csv").read_text().splitlines()
     doc = json.loads((tmp_path / "lb" / "leaderboard.json").read_text())
@@ -142,14 +143,23 @@ def test_leaderboard_writes_three_files(tmp_path):
         (("--split", "validation"), "invalid choice"),
     ],
 )
-def test_bad_input_is_one_line_and_no_traceback(tmp_path, args, needle):
+def test_bad_input_is_one_line_and_no_traceback(tmp_path, monkeypatch, capsys, args, needle):
     (tmp_path / "broken.toml").write_text('name = "x"\n[wind\n')
-    res = run(*args, cwd=tmp_path)
-    assert res.returncode != 0
-    assert "Traceback" not in res.stderr
-    lines = [line for line in res.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1, res.stderr
+    monkeypatch.chdir(tmp_path)
+    try:  # in this process: an uncaught exception fails the test as a traceback would
+        status, _, err = evaluate_in_process(capsys, *args)
+    except SystemExit as exc:  # argparse's own errors
+        status, err = exc.code, capsys.readouterr().err
+    assert status != 0
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, err
     assert lines[0].startswith("error:") and needle in lines[0]
+
+
+def test_bad_input_from_the_shell_is_one_line(tmp_path):
+    """The refusals above from a fresh interpreter: nothing else reaches its stderr."""
+    for args, needle in ((("--scenario", "hurricane"), "hurricane"), (("--seeds", "x"), "'x'")):
+        assert needle in one_error_line(run(*args, cwd=tmp_path))
 
 
 def test_interrupted_leaderboard_leaves_earlier_files_intact(tmp_path):
@@ -161,13 +171,17 @@ def test_interrupted_leaderboard_leaves_earlier_files_intact(tmp_path):
     for name, text in old.items():
         (out / name).write_text(text)
     proc = subprocess.Popen(
-        [sys.executable, str(EVALUATE), "--leaderboard", "--out", "lb"],
+        [sys.executable, str(EVALUATE), "--leaderboard", "--policies", "msmc", "pd", "--out", "lb"],
         cwd=tmp_path,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
-    time.sleep(4.0)  # well inside the run, which takes tens of seconds
+    # The line printed as the work starts (however slow the imports on a busy machine),
+    # then a moment: inside the run, which takes tens of seconds.
+    assert "added the reference policies smc" in proc.stdout.readline()
+    time.sleep(1.0)
     os.kill(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
