@@ -123,9 +123,32 @@ def test_train_refuses_to_overwrite_and_checks_configs(tmp_path, tiny_training_c
         (("--algo", "sac", "--timesteps", "10"), "required"),
     ],
 )
-def test_train_cli_bad_input_is_one_line(tmp_path, args, needle):
+def test_train_cli_bad_input_is_one_line(tmp_path, monkeypatch, capsys, args, needle):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("_train_cli", ROOT / "train.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    monkeypatch.chdir(tmp_path)
+    capsys.readouterr()
+    try:  # in this process: an uncaught exception fails the test as a traceback would
+        status = script.main(list(args))
+    except SystemExit as exc:  # argparse's own errors
+        status = exc.code
+    err = capsys.readouterr().err
+    assert status != 0
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0], err
+
+
+def test_train_cli_bad_input_from_the_shell_is_one_line(tmp_path):
+    """A refusal from a fresh interpreter: nothing else reaches its stderr."""
     res = subprocess.run(
-        [sys.executable, str(ROOT / "train.py"), *args],
+        [
+            sys.executable,
+            str(ROOT / "train.py"),
+            *("--algo", "dqn", "--timesteps", "10", "--out", "r"),
+        ],
         cwd=tmp_path,
         capture_output=True,
         text=True,
@@ -133,7 +156,7 @@ def test_train_cli_bad_input_is_one_line(tmp_path, args, needle):
     )
     assert res.returncode != 0 and "Traceback" not in res.stderr
     lines = [line for line in res.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0], res.stderr
+    assert len(lines) == 1 and "unknown algorithm 'dqn'" in lines[0], res.stderr
 
 
 def test_shaped_training_saves_its_task_and_validates_against_msmc(tmp_path, tiny_training_config):
