@@ -126,12 +126,3 @@ def pytest_unconfigure(config: pytest.Config) -> None:
 def dist_info():
     """:func:`write_dist_info`, for a test that installs a package's metadata in a temp dir."""
     return write_dist_info
-
-
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Ray's tests on one xdist worker, one after the other: each starts a local Ray
-    cluster and its trial processes, and two at once crowd two cores (slower than in turn).
-    """
-    for item in items:
-        if item.path.name == "test_ray.py":
-            item.add_marker(pytest.mark.xdist_group("ray"))
