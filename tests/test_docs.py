@@ -56,6 +56,29 @@ def test_readme_is_short_and_opens_with_the_two_commands():
 
 def test_readme_headline_table_is_the_committed_leaderboards():
     assert track_table(_board(), "tracking") in README
+    assert track_table(_board(), "stress") in README
+
+
+def test_readme_stress_numbers_are_the_committed_leaderboards():
+    """The stress paragraph's tolerances and RMSEs, read back from leaderboard.json."""
+    doc = _board()
+    stress = {p: e["tracks"]["stress"]["ladders"] for p, e in doc["policies"].items()}
+    limit = {n: lad["feasibility_index"] for n, lad in doc["ladders"].items()}
+    observer = ["msmc", "pd-dob", "pid-dob", "smc-dob", "residual"]
+    for ladder in ("gust", "turbulence"):  # one level past the limit, alike
+        assert {stress[p][ladder]["tolerance_index"] for p in [*observer, "mpc"]} == {
+            limit[ladder] + 1
+        }
+    for ladder, mpc, others in (("winch-lag", 0.3, 0.2), ("sensor-noise", 0.01, 0.0075),
+                                ("delay", 1, 2)):  # fmt: skip
+        assert stress["mpc"][ladder]["tolerance"] == mpc
+        assert {stress[p][ladder]["tolerance"] for p in observer} == {others}
+    for ladder in doc["ladders"]:
+        assert len({stress[p][ladder]["tolerance"] for p in observer}) == 1
+    at = doc["ladders"]["winch-lag"]["levels"].index(0.3)
+    for p, mm in (("pd-dob", "18.7"), ("msmc", "31.8"), ("smc-dob", "57.0"), ("pid-dob", "107.5")):
+        assert f"{1000 * stress[p]['winch-lag']['rmse_m'][at]:.1f}" == mm
+        assert f"`{p}`" in README and mm in README
 
 
 def test_readme_links_point_at_files():

@@ -119,7 +119,8 @@ def test_cells_hold_the_json_values(doc):
         for name, cells in tables.tables[track.name]:
             entry = doc["policies"][name]["tracks"][track.name]
             assert cells[0][1] == (None if entry["rank"] is None else repr(float(entry["rank"])))
-            for h, (text, value) in zip(track.headlines, cells[2:], strict=True):
+            width = len(track.headlines)
+            for h, (text, value) in zip(track.headlines, cells[2 : 2 + width], strict=True):
                 assert h.label in heads[2 + track.headlines.index(h)]
                 x = entry[h.key]
                 if x is None:
@@ -127,6 +128,12 @@ def test_cells_hold_the_json_values(doc):
                 else:
                     assert float(value) == h.scale * x  # the value sorted by is the JSON's
                     assert text.startswith(format(h.scale * x, h.fmt))
+            # The stress track: then each ladder's tolerance, in the JSON's ladder order.
+            ladders = list(doc.get("ladders") or {}) if track.name == "stress" else []
+            assert heads[2 + width :] == [f"tolerance: {n}" for n in ladders]
+            for n, (_, value) in zip(ladders, cells[2 + width :], strict=True):
+                tol = entry["ladders"][n]["tolerance"]
+                assert (value is None) if tol is None else float(value) == tol
     rmse = tables.tables["rmse_m"]
     for name, cells in rmse:
         per = doc["policies"][name]["per_scenario"]
@@ -174,7 +181,22 @@ def test_the_page_is_self_contained(doc):
     assert "Content-Security-Policy" in page and "default-src 'none'" in page
 
 
+def _without_stress(doc):
+    """The document as a leaderboard without ladders would be."""
+    out = copy.deepcopy(doc)
+    out["ladders"] = {}
+    out["scenarios"] = {n: e for n, e in out["scenarios"].items() if e["track"] != "stress"}
+    for entry in out["policies"].values():
+        entry["tracks"].pop("stress", None)
+        entry["per_scenario"] = {
+            n: v for n, v in entry["per_scenario"].items() if n in out["scenarios"]
+        }
+    return out
+
+
 def test_stress_and_ladders_render_when_present(doc):
+    assert 'id="ladders"' in leaderboard_page(doc)  # the committed leaderboard has them
+    doc = _without_stress(doc)
     assert 'id="ladders"' not in leaderboard_page(doc)
     staged = copy.deepcopy(doc)
     levels = [2.0, 4.0, 6.0]
@@ -214,7 +236,7 @@ def test_non_finite_and_missing_values_are_shown_not_sorted(doc):
 
 
 def test_the_committed_page_is_the_committed_json_drawn(doc):
-    figures = {"pareto.png": (BOARD / "pareto.png").read_bytes()}
+    figures = {n: (BOARD / n).read_bytes() for n in ("pareto.png", "fragility.png")}
     assert (BOARD / "index.html").read_text(encoding="utf-8") == leaderboard_page(doc, figures)
 
 
@@ -225,13 +247,14 @@ def test_the_views_are_redrawn_from_the_json_alone(tmp_path, capsys):
         assert (tmp_path / name).read_bytes() == (BOARD / name).read_bytes(), name
     assert (tmp_path / "pareto.png").stat().st_size > 10_000
     out = capsys.readouterr().out
-    assert out.startswith("wrote ") and out.count(str(tmp_path)) == len(os.listdir(tmp_path)) == 5
+    assert out.startswith("wrote ") and out.count(str(tmp_path)) == len(os.listdir(tmp_path)) == 6
 
 
 def test_the_page_is_written_with_the_other_views(tmp_path, doc):
     staged = copy.deepcopy(doc)
     for entry in staged["policies"].values():  # no ratios: no figure, nothing to embed
         entry["tracks"]["tracking"]["rmse_ratio_gmean"] = None
+    staged["ladders"] = {}  # no ladders: no fragility curves either
     paths = write_leaderboard_views(tmp_path, staged)
     assert sorted(p.name for p in paths) == sorted(os.listdir(tmp_path))
     assert "index.html" in os.listdir(tmp_path) and "pareto.png" not in os.listdir(tmp_path)

@@ -290,7 +290,7 @@ def track_table(doc: Mapping[str, Any], track_name: str) -> str:
     track = next((t for t in scoring.TRACKS if t.name == track_name), None)
     if track is None:
         raise ValueError(f"no track {track_name!r}; the tracks: {', '.join(scoring.TRACK_NAMES)}")
-    heads = [f"{h.header()} (95 % CI)" for h in track.headlines]
+    heads = [track.header(h) for h in track.headlines]
     out = "| rank | policy | " + " | ".join(heads) + " |\n"
     out += "|---:|---|" + "---:|" * len(heads) + "\n"
     for p in doc["ranking"][track.name]:
@@ -335,13 +335,17 @@ def ladder_section(doc: Mapping[str, Any], level: int = 2) -> str:
         span = ", ".join("none" if t < 0 else f"{levels[t]:g}" for t in (shown[0], shown[-1]))
         bound = f"tolerances (not privileged) from {span.replace(', ', ' to ')}"
         limit_index = lad["feasibility_index"]
-        if limit_index is not None and limit_index < len(levels) - 1 and shown[-1] == limit_index:
-            bound += (
-                "; bound by physics: the best are tolerated up to the feasibility limit, "
-                "none past it"
+        best = shown[-1]
+        if limit_index is not None and best >= 0 and limit_index < len(levels) - 1:
+            past = best - limit_index
+            where = (
+                "at the feasibility limit"
+                if past == 0
+                else f"{abs(past)} level{'s' * (abs(past) > 1)} "
+                f"{'past' if past > 0 else 'short of'} the feasibility limit"
             )
-        elif len(shown) == 1:
-            bound += "; every policy alike"
+            sharing = sum(t == best for t in tols)
+            bound += f"; the best ({sharing} of {len(tols)}) {where}"
         out += (
             f"\n{'#' * (level + 1)} {escape_markdown(name)}: `{lad['field']}` from "
             f"{levels[0]:g} to {levels[-1]:g}\n\n"

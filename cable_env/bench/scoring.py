@@ -138,10 +138,15 @@ class Track:
     headlines: tuple[Headline, ...]
     rank_by: int = 2
     note: str = ""  # Markdown paragraph after the table
+    intervals: bool = True  # its headlines carry 95 % intervals
 
     @property
     def ranking(self) -> tuple[Headline, ...]:
         return self.headlines[: self.rank_by]
+
+    def header(self, headline: Headline) -> str:
+        """A table header of ``headline``: its name, unit and, with intervals, "(95 % CI)"."""
+        return f"{headline.header()} (95 % CI)" if self.intervals else headline.header()
 
 
 TRACKS: tuple[Track, ...] = (
@@ -201,6 +206,7 @@ TRACKS: tuple[Track, ...] = (
             Headline("rmse_gmean_m", "RMSE gmean over levels", "RMSE gmean",
                      metric="rmse_m"),
         ),
+        intervals=False,
         note=f"Tolerance: the highest level such that at it and every milder level no "
         f"episode fails and the mean RMSE over the seeds is ≤ "
         f"{stress.RMSE_LIMIT_M * 1000:g} mm. Figure: `fragility.png`.",

@@ -197,7 +197,7 @@ def _track_section(doc: Mapping[str, Any], track: scoring.Track, figures: Mappin
     names = [s for s, e in doc["scenarios"].items() if e.get("track") == track.name]
     out = f'<section id="{_e(track.name)}"><h2>{_e(track.title)}</h2>'
     out += f"<p>Scenarios: {_e(', '.join(names))}.</p>"
-    headers = ["rank", "policy", *[f"{h.header()} (95 % CI)" for h in track.headlines]]
+    headers = ["rank", "policy", *[track.header(h) for h in track.headlines]]
     # The stress track: each ladder's tolerance beside the headlines.
     ladders = list(doc.get("ladders") or {}) if track.name == "stress" else []
     headers += [f"tolerance: {n}" for n in ladders]
