@@ -420,7 +420,7 @@ class UserPolicy:
             if not callable(getattr(inner, method, None)):
                 raise ValueError(
                     f"user policy {name!r}: the object it builds has no {method}() method "
-                    "(see the policy protocol in the README)"
+                    "(see the policy protocol in docs/bring-your-own.md)"
                 )
         self.inner = inner
         self.name = name
