@@ -34,7 +34,7 @@ import itertools
 import math
 import re
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -42,8 +42,14 @@ from typing import Any
 
 from cable_env import scenarios
 from cable_env.identity import scenario_hash
-from cable_env.inputs import InputError, name_problem, read_text
-from cable_env.scenarios import SPLITS, Scenario, ScenarioError, scenario_from_dict
+from cable_env.inputs import name_problem
+from cable_env.scenarios import (
+    SPLITS,
+    Scenario,
+    ScenarioError,
+    read_document,
+    scenario_from_dict,
+)
 
 __all__ = [
     "Ladder",
@@ -191,12 +197,12 @@ def _number(value: Any, source: str, key: str) -> float:
     return value
 
 
-def ladder_from_dict(
-    data: Mapping[str, Any], source: str = "<dict>", base: Mapping[str, Any] | None = None
-) -> Ladder:
+def ladder_from_dict(data: Mapping[str, Any], source: str = "<dict>", eager: bool = True) -> Ladder:
     """A :class:`Ladder` from a parsed ladder file: the scenario tables plus ``[ladder]``.
 
-    Every level is built and checked here, so a bad level is reported before any work.
+    With ``eager`` (a user's file) every level is built and checked here, so a bad level
+    is reported before any work, and a built-in ladder's name is refused for other
+    levels; the built-in ladders themselves build their levels when first used.
     """
     table = data.get("ladder")
     if not isinstance(table, dict):
@@ -220,8 +226,6 @@ def ladder_from_dict(
             rest = scenarios.scenario_document(table["base"])
         except ScenarioError as exc:
             raise ScenarioError(f"{source}: field 'ladder.base': {exc}") from None
-    elif base is not None:
-        rest = copy.deepcopy(dict(base))
     # The base on its own must be a valid scenario: its errors name its own fields.
     base_scenario = scenario_from_dict(rest, source=source)
     name = table.get("name", base_scenario.name)
@@ -280,8 +284,9 @@ def ladder_from_dict(
         follow=follow,
         source=source,
     )
-    ladder.scenarios  # noqa: B018  (builds and checks every level now)
-    _check_not_a_builtin(ladder, source)
+    if eager:
+        ladder.scenarios  # noqa: B018  (builds and checks every level now)
+        _check_not_a_builtin(ladder, source)
     return ladder
 
 
@@ -302,20 +307,9 @@ def _check_not_a_builtin(ladder: Ladder, source: str) -> None:
         )
 
 
-def _parse(path: str | Path, what: str) -> dict[str, Any]:
-    try:
-        text = read_text(path, what)
-    except InputError as exc:
-        raise ScenarioError(str(exc)) from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: invalid TOML: {exc}") from None
-
-
 def load_ladder(path: str | Path) -> Ladder:
     """Read a ladder file; any problem raises :class:`ScenarioError` naming file and field."""
-    data = _parse(path, "ladder file")
+    data = read_document(path, "ladder file")
     if "ladder" not in data:
         raise ScenarioError(f"{path}: field 'ladder': a ladder file needs a [ladder] table")
     return ladder_from_dict(data, source=str(path))
@@ -323,7 +317,7 @@ def load_ladder(path: str | Path) -> Ladder:
 
 def read_scenario_file(path: str | Path) -> Scenario | Ladder:
     """A scenario file, or a ladder file (one with a ``[ladder]`` table)."""
-    data = _parse(path, "scenario file")
+    data = read_document(path)
     if "ladder" in data:
         return ladder_from_dict(data, source=str(path))
     return scenario_from_dict(data, source=str(path))
@@ -340,28 +334,8 @@ def _load_builtins() -> None:
     for item in sorted(folder.iterdir(), key=lambda p: p.name):
         if item.name.endswith(".toml"):
             data = tomllib.loads(item.read_text(encoding="utf-8"))
-            table = data.get("ladder", {})
-            ladder = _lazy(data, f"cable_env/ladder_files/{item.name}", table)
+            ladder = ladder_from_dict(data, f"cable_env/ladder_files/{item.name}", eager=False)
             _LADDERS[ladder.name] = ladder
-
-
-def _lazy(data: Mapping[str, Any], source: str, table: Mapping[str, Any]) -> Ladder:
-    """A built-in ladder, its levels built when first used (the registry loads fast)."""
-    base = (
-        scenarios.scenario_document(table["base"])
-        if "base" in table
-        else {k: v for k, v in data.items() if k != "ladder"}
-    )
-    return Ladder(
-        name=table.get("name", base.get("name")),
-        field=table["field"],
-        levels=tuple(table["levels"]),
-        base=base,
-        split=table.get("split", base.get("split", "test")),
-        description=table.get("description", ""),
-        follow=dict(table.get("follow", {})),
-        source=source,
-    )
 
 
 def ladder_names(split: str | None = None) -> list[str]:
@@ -384,11 +358,6 @@ def level_scenario(name: str) -> Scenario:
     """The scenario ``LADDER@LEVEL`` of a built-in ladder."""
     ladder_name, _, label = name.rpartition("@")
     return get_ladder(ladder_name).level(label)
-
-
-def ladder_levels(ladders: Sequence[Ladder]) -> list[Scenario]:
-    """Every level scenario of ``ladders``, ladder by ladder, mild to severe."""
-    return [s for lad in ladders for s in lad.scenarios]
 
 
 scenarios.set_level_lookup(level_scenario)

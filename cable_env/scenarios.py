@@ -64,6 +64,7 @@ __all__ = [
     "ScenarioError",
     "get_scenario",
     "load_scenario",
+    "read_document",
     "register_scenario",
     "resolve_scenario",
     "scenario_document",
@@ -592,22 +593,28 @@ def scenario_from_dict(
     return scenario
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read a scenario TOML file; any problem raises :class:`ScenarioError` naming it.
+def read_document(path: str | Path, what: str = "scenario file") -> dict[str, Any]:
+    """The parsed TOML of a scenario (or ladder) file; any problem raises
+    :class:`ScenarioError` naming it.
 
     The file is read through :func:`cable_env.inputs.read_text`: a FIFO, a device or a
     file over :data:`SCENARIO_FILE_LIMIT` is refused before it is read, and a UTF-8
     byte-order mark is dropped.
     """
     try:
-        text = read_text(path, "scenario file", limit=SCENARIO_FILE_LIMIT)
+        text = read_text(path, what, limit=SCENARIO_FILE_LIMIT)
     except InputError as exc:
         raise ScenarioError(str(exc)) from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: invalid TOML: {exc}") from None
-    return scenario_from_dict(data, source=str(path))
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read a scenario TOML file (:func:`read_document`); any problem raises
+    :class:`ScenarioError` naming it."""
+    return scenario_from_dict(read_document(path), source=str(path))
 
 
 # --------------------------------------------------------------------------- registry

@@ -18,7 +18,7 @@ import numpy as np
 from cable_env.bench import files
 from cable_env.bench.stress import RMSE_LIMIT_M
 
-__all__ = ["pareto_png", "plot_pareto", "plot_scenario"]
+__all__ = ["fragility_png", "pareto_png", "plot_pareto", "plot_scenario"]
 
 ERROR_FLOOR_M = 1e-6  # lowest ‖e‖ drawn on the log axis, m
 # The figures of a scenario, each written as STEM_SCENARIO.png.

@@ -15,6 +15,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 __all__ = [
     "FAILURE_LIMIT",
     "RMSE_LIMIT_M",
@@ -26,8 +28,7 @@ __all__ = [
 
 RMSE_LIMIT_M = 0.01  # a level is tolerated while the mean RMSE stays within 1 cm …
 FAILURE_LIMIT = 0.0  # … and no episode fails
-CURVES = (("rmse_m", "rmse_m"), ("failure_rate", "failure_rate"),
-          ("recovery_time_s", "recovery_time_s"))  # fmt: skip
+CURVES = ("rmse_m", "failure_rate", "recovery_time_s")  # per-level means of these metrics
 
 
 @dataclass(frozen=True)
@@ -65,10 +66,9 @@ def curves(
     ladder: LadderInfo, per_seed: Mapping[str, Mapping[str, Sequence[float]]]
 ) -> dict[str, list[float]]:
     """Per level, the mean over seeds of the RMSE, failure rate and recovery time."""
-    out: dict[str, list[float]] = {}
-    for key, metric in CURVES:
-        out[key] = [float(sum(v) / len(v)) for v in (per_seed[s][metric] for s in ladder.scenarios)]
-    return out
+    return {
+        metric: [float(np.mean(per_seed[s][metric])) for s in ladder.scenarios] for metric in CURVES
+    }
 
 
 def tolerance(
