@@ -1,10 +1,13 @@
 """Batched dense box-constrained QPs, min ½ zᵀ H z + gᵀ z s.t. lo ≤ z ≤ hi, by library solvers.
 
-One class per solver, one interface: ``solve(hess, grad, lo, hi)`` on a batch (N, n, n),
-(N, n), (N, n), (N, n) returns the solutions (N, n) (NaN rows where the solver gave no
-finite iterate) and a mask of the rows solved to tolerance; ``forget(mask)`` drops the
-warm start of robots whose episode restarts. Each solver warm-starts from its previous
-solution shifted by one stage (``shift`` entries, the input size), the MPC's usual guess.
+One class per solver, one interface: ``solve(hess, grad, lo, hi, rows)`` on a batch
+(N, n, n), (N, n), (N, n), (N, n) solves the problems of ``rows`` (every row when None)
+and returns their solutions (len(rows), n) (NaN where the solver gave no finite iterate)
+and a mask of those solved to tolerance; ``accept(mask, z)`` records solutions found
+without the solver (the unconstrained minimiser, inside the box: no bound active) as the
+next warm start; ``forget(mask)`` drops the warm start of robots whose episode restarts.
+Each solver warm-starts from its previous solution shifted by one stage (``shift``
+entries, the input size), the MPC's usual guess.
 The solvers are imported inside the classes (heavy optional integrations, STYLE 15).
 
 ``SOLVERS`` maps the names accepted by :class:`baselines.mpc.MPC` to the classes; the
@@ -37,6 +40,12 @@ class _Batch:
     def forget(self, mask: np.ndarray) -> None:
         self.last[mask] = np.nan
 
+    def accept(self, mask: np.ndarray, z: np.ndarray) -> None:
+        self.last[mask] = z[mask]
+
+    def rows(self, rows: np.ndarray | None) -> np.ndarray:
+        return np.arange(self.n) if rows is None else np.asarray(rows, dtype=np.int64)
+
     def guess(self, i: int) -> np.ndarray | None:
         z = self.last[i]
         return None if np.isnan(z[0]) else _shifted(z, self.shift)
@@ -58,25 +67,30 @@ class DaqpBatch(_Batch):
         super().forget(mask)
         self.sense[mask] = 0
 
-    def solve(self, hess, grad, lo, hi):
+    def accept(self, mask: np.ndarray, z: np.ndarray) -> None:
+        super().accept(mask, z)
+        self.sense[mask] = 0
+
+    def solve(self, hess, grad, lo, hi, rows=None):
         import daqp
 
-        z = np.full((self.n, self.size), np.nan)
-        solved = np.zeros(self.n, dtype=bool)
-        for i in range(self.n):
+        rows = self.rows(rows)
+        z = np.full((len(rows), self.size), np.nan)
+        solved = np.zeros(len(rows), dtype=bool)
+        for j, i in enumerate(rows):
             sense = _shifted(self.sense[i], self.shift)
             x, _, flag, info = daqp.solve(
                 hess[i], grad[i], self._a, hi[i], lo[i], sense, iter_limit=self.max_iter
             )
-            solved[i] = flag > 0
+            solved[j] = flag > 0
             if np.all(np.isfinite(x)):
-                z[i] = x
+                z[j] = x
                 lam = np.asarray(info["lam"])
                 # active bounds for the next step's warm start: 1 = active, +2 = at the lower
                 self.sense[i] = np.where(lam != 0, np.where(lam < 0, 3, 1), 0)
             else:
                 self.sense[i] = 0
-        self.last = z
+        self.last[rows] = z
         return z, solved
 
 
@@ -99,14 +113,13 @@ class ProxqpBatch(_Batch):
             self.qps.append(qp)
         self.ready = np.zeros(n, dtype=bool)
 
-    def forget(self, mask: np.ndarray) -> None:
-        super().forget(mask)
-
-    def solve(self, hess, grad, lo, hi):
-        z = np.full((self.n, self.size), np.nan)
-        solved = np.zeros(self.n, dtype=bool)
+    def solve(self, hess, grad, lo, hi, rows=None):
+        rows = self.rows(rows)
+        z = np.full((len(rows), self.size), np.nan)
+        solved = np.zeros(len(rows), dtype=bool)
         ok = self._proxqp.QPSolverOutput.PROXQP_SOLVED
-        for i, qp in enumerate(self.qps):
+        for j, i in enumerate(rows):
+            qp = self.qps[i]
             if not self.ready[i]:
                 qp.init(hess[i], grad[i], None, None, None, None, None, lo[i], hi[i])
                 self.ready[i] = True
@@ -117,11 +130,11 @@ class ProxqpBatch(_Batch):
                 qp.solve(guess, None, None)
             else:
                 qp.solve()
-            solved[i] = qp.results.info.status == ok
+            solved[j] = qp.results.info.status == ok
             x = qp.results.x
             if np.all(np.isfinite(x)):
-                z[i] = x
-        self.last = z
+                z[j] = x
+        self.last[rows] = z
         return z, solved
 
 
@@ -143,10 +156,12 @@ class PiqpBatch(_Batch):
             self.solvers.append(s)
         self.ready = np.zeros(n, dtype=bool)
 
-    def solve(self, hess, grad, lo, hi):
-        z = np.full((self.n, self.size), np.nan)
-        solved = np.zeros(self.n, dtype=bool)
-        for i, s in enumerate(self.solvers):
+    def solve(self, hess, grad, lo, hi, rows=None):
+        rows = self.rows(rows)
+        z = np.full((len(rows), self.size), np.nan)
+        solved = np.zeros(len(rows), dtype=bool)
+        for j, i in enumerate(rows):
+            s = self.solvers[i]
             h = np.asfortranarray(hess[i])
             if not self.ready[i]:
                 s.setup(h, grad[i], x_l=lo[i], x_u=hi[i])
@@ -154,11 +169,11 @@ class PiqpBatch(_Batch):
             else:
                 s.update(P=h, c=grad[i], x_l=lo[i], x_u=hi[i])
             status = s.solve()
-            solved[i] = status == self._piqp.PIQP_SOLVED
+            solved[j] = status == self._piqp.PIQP_SOLVED
             x = np.asarray(s.result.x)
             if np.all(np.isfinite(x)):
-                z[i] = x
-        self.last = z
+                z[j] = x
+        self.last[rows] = z
         return z, solved
 
 
@@ -187,7 +202,9 @@ class OsqpBatch(_Batch):
         )  # fmt: skip
         self.ready = False
 
-    def solve(self, hess, grad, lo, hi):
+    def solve(self, hess, grad, lo, hi, rows=None):
+        """Solves the whole batch (one problem) and returns the ``rows`` asked for."""
+        rows = self.rows(rows)
         px = hess.reshape(-1)[self._flat]
         q, l, u = grad.reshape(-1), lo.reshape(-1), hi.reshape(-1)
         if not self.ready:
@@ -207,7 +224,7 @@ class OsqpBatch(_Batch):
         else:
             z = res.x.reshape(self.n, self.size).copy()
         self.last = z
-        return z, solved
+        return z[rows], solved[rows]
 
 
 SOLVERS: dict[str, type[_Batch]] = {

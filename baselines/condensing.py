@@ -19,11 +19,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["condense"]
+__all__ = ["cholesky_solve", "condense", "condense_into"]
 
 
 @njit(cache=True, fastmath=True)
-def _condense_one(a, b, c, x0, q, hess, grad, free, gam, s, tmp, y, lam, lam2):
+def _condense_one(a, b, c, x0, q, hess, grad, free, gam, s, tmp, y, lam, lam2, mirror):
     h, nx, nu = b.shape
     # forward: f_k and Γ_k (only the first nu·k columns of Γ_k are nonzero)
     free[0] = x0
@@ -69,8 +69,9 @@ def _condense_one(a, b, c, x0, q, hess, grad, free, gam, s, tmp, y, lam, lam2):
                 src = gam[l + 1, t]
                 for col in range(nu * (l + 1)):
                     out[col] += ytc * src[col]
-            for col in range(nu * (l + 1)):
-                hess[col, nu * l + cl] = out[col]
+            if mirror:
+                for col in range(nu * (l + 1)):
+                    hess[col, nu * l + cl] = out[col]
         if l == 0:
             break
         # S_l = Q + A_lᵀ S_{l+1} A_l,  λ_l = Q f_l + A_lᵀ λ_{l+1}, over A's nonzeros
@@ -96,18 +97,61 @@ def _condense_one(a, b, c, x0, q, hess, grad, free, gam, s, tmp, y, lam, lam2):
 
 
 @njit(cache=True)
-def _condense(a, b, c, x0, q, hess, grad, free):
-    n, h, nx, nu = b.shape
+def condense_into(a, b, c, x0, q, hess, grad, free, mirror=True):
+    """One robot's condensing into ``hess``, ``grad`` and ``free`` (compiled callers:
+    :mod:`baselines.mpc` runs it per robot inside its parallel step kernel). Without
+    ``mirror`` only the lower triangle of ``hess`` is written."""
+    h, nx, nu = b.shape
     gam = np.empty((h + 1, nx, nu * h))
     s = np.empty((nx, nx))
     tmp = np.empty((nx, nx))
     y = np.empty((nx, nu))
     lam = np.empty(nx)
     lam2 = np.empty(nx)
-    for i in range(n):
-        _condense_one(
-            a[i], b[i], c[i], x0[i], q[i], hess[i], grad[i], free[i], gam, s, tmp, y, lam, lam2
-        )
+    _condense_one(a, b, c, x0, q, hess, grad, free, gam, s, tmp, y, lam, lam2, mirror)
+
+
+@njit(cache=True)
+def _condense(a, b, c, x0, q, hess, grad, free):
+    for i in range(b.shape[0]):
+        condense_into(a[i], b[i], c[i], x0[i], q[i], hess[i], grad[i], free[i])
+
+
+@njit(cache=True, fastmath=True)
+def cholesky_solve(hess, grad, factor, z):
+    """z = −hess⁻¹ grad by a Cholesky factorisation; False (z untouched) unless hess is
+    positive definite.
+
+    The unconstrained minimiser of ½ zᵀ H z + gᵀ z: where it lies inside the box of a
+    box-constrained QP, it is that QP's solution (the KKT conditions hold with every
+    multiplier zero), so :class:`baselines.mpc.MPC` calls its QP solver only for the
+    robots whose minimiser leaves the box. ``factor`` is scratch, (n, n).
+    """
+    n = hess.shape[0]
+    for j in range(n):
+        d = hess[j, j]
+        for k in range(j):
+            d -= factor[j, k] * factor[j, k]
+        if not d > 0.0:
+            return False
+        d = np.sqrt(d)
+        factor[j, j] = d
+        for i in range(j + 1, n):
+            acc = hess[i, j]
+            for k in range(j):
+                acc -= factor[i, k] * factor[j, k]
+            factor[i, j] = acc / d
+    for i in range(n):  # L y = −g
+        acc = -grad[i]
+        for k in range(i):
+            acc -= factor[i, k] * z[k]
+        z[i] = acc / factor[i, i]
+    for i in range(n - 1, -1, -1):  # Lᵀ z = y
+        acc = z[i]
+        for k in range(i + 1, n):
+            acc -= factor[k, i] * z[k]
+        z[i] = acc / factor[i, i]
+    return True
 
 
 def condense(

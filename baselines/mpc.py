@@ -44,26 +44,31 @@ constraints T_min ≤ u_k ≤ T_max (the nominal bounds for ``mpc``, the true on
 **Condensed QP, solved over the batch.** The prediction is written in deviations from
 the reference (δx = x − (q_d, q̇_d, T_ref), δu = u − T_ref; mm, mm/s and N, so every
 variable is of order one) and condensed onto the inputs: x_k = Γ_k δU + f_k
-(:func:`baselines.condensing.condense`, one compiled call per batch), which leaves a
-dense QP in the 4H commands with box constraints only,
+(:mod:`baselines.condensing`), which leaves a dense QP in the 4H commands with box
+constraints only,
 
     min ½ δUᵀ (Σ Γ_kᵀ Q Γ_k + R) δU + (Σ Γ_kᵀ Q f_k + r)ᵀ δU,  T_min − T_ref ≤ δU ≤ T_max − T_ref,
 
 the same QP as the sparse one in (x, u) (R, the rate and reference-tension weights, is
-built once per batch). A library solver takes the whole batch
-(:mod:`baselines.box_qp`; ``solver="daqp"`` by default, the fastest of the candidates
-compared in ``docs/mpc.md``; ``"proxqp"``, ``"piqp"`` and ``"osqp"``, one block-diagonal
-problem over the batch, give the same answer to tolerance), warm-started from the
-previous plan shifted by one stage (DAQP: its active set). The command sent is u₀
-clipped to the bounds (the solver meets them to its tolerance; the clip makes them
-exact). ``last_feasible`` says whether u₀ needed clipping beyond that tolerance (the
-evaluator's ``clipped_fraction`` counts it as the controller's own clipping). A step
-whose QP the solver does not solve to tolerance (the iteration cap, an infeasible
-answer) still sends its finite iterate, or T_ref,0 if there is none, and is counted per
-robot in ``solver_failures`` (reset with the episodes). The per-episode metrics do not
-carry that count (they are one schema for every policy); read it from the policy after
-a rollout. ``last_prediction`` is the plan's x₁ (deviations), ``last_plan`` the planned
-commands.
+built once per batch). One compiled call, parallel over the robots, does every step's
+arithmetic: the structure matrices and the reference allocation along the horizon, the
+stages, the condensing, and the QP's unconstrained minimiser (a Cholesky solve). Where
+that minimiser lies inside the box it is the QP's solution (the KKT conditions hold
+with every multiplier zero), and it is sent; the other robots' QPs go to a library
+solver (:mod:`baselines.box_qp`; ``solver="daqp"`` by default, the fastest of the
+candidates compared in ``docs/mpc.md``; ``"proxqp"``, ``"piqp"`` and ``"osqp"``, one
+block-diagonal problem over the batch, give the same answer to tolerance), warm-started
+from the previous plan shifted by one stage (DAQP: its active set).
+``unconstrained_steps`` counts, per robot, the steps that needed no solver call. The
+command sent is u₀ clipped to the bounds (the solver meets them to its tolerance; the
+clip makes them exact). ``last_feasible`` says whether u₀ needed clipping beyond that
+tolerance (the evaluator's ``clipped_fraction`` counts it as the controller's own
+clipping). A step whose QP the solver does not solve to tolerance (the iteration cap,
+an infeasible answer) still sends its finite iterate, or T_ref,0 if there is none, and
+is counted per robot in ``solver_failures`` (reset with the episodes). The per-episode
+metrics do not carry that count (they are one schema for every policy); read it from
+the policy after a rollout. ``last_prediction`` is the plan's x₁ (deviations),
+``last_plan`` the planned commands.
 
 **State estimate** (``mpc`` only; ``estimator="kalman"``). Raw noisy samples fed to a
 high-gain MPC become tension chattering, so ``mpc`` uses the Kalman estimate of
@@ -93,15 +98,15 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
-from baselines.condensing import condense
+from baselines.condensing import cholesky_solve, condense_into
 from baselines.estimator import KalmanFilter
 from baselines.observer import DisturbanceObserver
 from baselines.oracle import PlantArrays, non_cable_force, read_info
 from baselines.policy import decode_batch
-from cable_env.sim import geometry
-from cable_env.sim.allocation import distribute_tensions
+from cable_env.sim.allocation import WORK_SIZE, allocate_one
+from cable_env.sim.layout import P_PULLEYS
 from cable_env.sim.params import PlantParams
 
 __all__ = ["MPC", "lag_coefficients"]
@@ -151,6 +156,9 @@ class MPC:
         solver: the QP solver, a name of :data:`baselines.box_qp.SOLVERS`.
         estimator: ``"kalman"`` (the state estimate above) or ``"none"`` (raw samples).
         accel_std: σ_a of the Kalman filter, m/s².
+        check_unconstrained: try each QP's unconstrained minimiser first and call the
+            solver only where it leaves the box (the same solution; False sends every
+            QP to the solver, to time or compare solvers).
     """
 
     name = "mpc"
@@ -172,6 +180,7 @@ class MPC:
         solver: str = "daqp",
         estimator: str = "kalman",
         accel_std: float = 1.25,
+        check_unconstrained: bool = True,
     ) -> None:
         if disturbance not in ("observer", "true"):
             raise ValueError(f"MPC disturbance must be 'observer' or 'true', got {disturbance!r}")
@@ -211,6 +220,7 @@ class MPC:
         if solver not in SOLVERS:
             raise ValueError(f"MPC solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
         self.solver = solver
+        self.check_unconstrained = bool(check_unconstrained)
         self.settings = {"eps": float(eps), "max_iter": int(max_iter)}
         self.num_envs = 0
         self.truth: PlantArrays | None = None
@@ -229,7 +239,12 @@ class MPC:
         # per robot: steps whose QP the solver did not solve to tolerance (iteration cap,
         # inaccurate or infeasible; a finite iterate is still used, else T_ref,0)
         self.solver_failures = np.zeros(0, dtype=np.int64)
+        # per robot: steps whose unconstrained minimiser met the bounds (no solver call)
+        self.unconstrained_steps = np.zeros(0, dtype=np.int64)
         self._fresh = np.zeros(0, dtype=bool)
+        self._work: tuple | None = None  # the QP's arrays, reused from step to step
+        self._refs: tuple | None = None  # privileged: (q_d, q̇_d, q̈_d) per robot and step
+        self._zero_damp: np.ndarray | None = None
 
     # ------------------------------------------------------------------ protocol
     def prepare(
@@ -244,6 +259,10 @@ class MPC:
         self.winds = winds
         self.trajectories = [s.trajectory for s in drawn]
         self.truth = PlantArrays(plants if plants is not None else [s.plant for s in drawn])
+        # each robot's reference at every step time its horizons reach, read by index
+        times = self.dt * np.arange(winds.shape[1] + self.horizon)
+        refs = [traj(times) for traj in self.trajectories]
+        self._refs = tuple(np.stack([r[j] for r in refs]) for j in range(3))
 
     def reset(self, num_envs: int | None = None) -> None:
         if num_envs is not None:
@@ -255,12 +274,13 @@ class MPC:
             self.kalman.reset(n)
         self.step_count = np.zeros(n, dtype=np.int64)
         self.solver_failures = np.zeros(n, dtype=np.int64)
+        self.unconstrained_steps = np.zeros(n, dtype=np.int64)
         self.last_feasible = np.ones(n, dtype=bool)
         self.prev_cmd = np.zeros((n, 4))
         self._fresh = np.ones(n, dtype=bool)
         self.qp, self._built_for = None, None
         # A preview belongs to the episodes it was prepared for (prepare follows reset).
-        self.truth, self.trajectories, self.winds = None, None, None
+        self.truth, self.trajectories, self.winds, self._refs = None, None, None, None
 
     def _plant(self, n: int) -> PlantArrays:
         if self.privileged:
@@ -353,6 +373,11 @@ class MPC:
         """(q_d, q̇_d, q̈_d) at t_k, k = 0..H, each (N, H + 1, 3)."""
         h = self.horizon
         s = self.dt * np.arange(h + 1)[None, :, None]
+        if self.privileged and self._refs is not None:
+            k = self.step_count[:, None] + np.arange(h + 1)
+            if k.max() < self._refs[0].shape[1]:
+                rows = np.arange(n)[:, None]
+                return tuple(r[rows, k] for r in self._refs)
         if self.privileged and self.trajectories is not None:
             refs = [
                 traj(self.dt * (self.step_count[i] + np.arange(h + 1)))
@@ -370,13 +395,12 @@ class MPC:
         if self.winds is None or len(self.winds) != n:
             return np.broadcast_to(x["wind_velocity"][:, None], (n, h, 3))
         k_max = self.winds.shape[1] - 1
-        out = np.empty((n, h, 3))
-        for i in range(n):
-            k = np.minimum(self.step_count[i] + np.arange(h + 1), k_max)
-            w = self.winds[i, k]
-            w = np.where(np.isfinite(w), w, self.winds[i, np.minimum(self.step_count[i], k_max)])
-            out[i] = 0.5 * (w[:-1] + w[1:])
-        return out
+        rows = np.arange(n)[:, None]
+        k = np.minimum(self.step_count[:, None] + np.arange(h + 1), k_max)
+        w = self.winds[rows, k]  # (N, H + 1, 3); NaN past a shorter episode's end
+        now = self.winds[np.arange(n), np.minimum(self.step_count, k_max)][:, None]
+        w = np.where(np.isfinite(w), w, now)
+        return 0.5 * (w[:, :-1] + w[:, 1:])
 
     def _solve(self, o, q, v, tens, d_hat, plant, x):
         n, h = len(q), self.horizon
@@ -384,67 +408,40 @@ class MPC:
         # geometry along the reference; the first step at the measured position
         pos = q_ref[:, :h].copy()
         pos[:, 0] = q
-        w_mat = geometry.structure_matrix(pos.reshape(-1, 3), plant.plants[0]).reshape(n, h, 3, 4)
-        if len(plant.groups) > 1:
-            for i in range(n):
-                w_mat[i] = geometry.structure_matrix(pos[i], plant.plants[i])
-        self._w0 = w_mat[:, 0]
         m = plant.mass[:, :, None]  # (N, 1, 1)
         gravity = plant.weight[:, None, :]  # (N, 1, 3)
         lin_v = v_ref[:, :h].copy()
         lin_v[:, 0] = v
         if self.privileged:
             force, damp = self._wind_terms(x, n, lin_v, plant)
+            dv = np.einsum("nkij,nkj->nki", damp, lin_v)
         else:
-            force = np.broadcast_to(d_hat[:, None, :], (n, h, 3))
-            damp = None
-        dv = 0.0 if damp is None else np.einsum("nkij,nkj->nki", damp, lin_v)
+            force, damp, dv = d_hat[:, None, :], None, 0.0
         # affine part of the acceleration: (F_k − G − D_k v_k)/m
-        affine = (force - gravity - dv) / m
+        affine = np.ascontiguousarray(np.broadcast_to((force - gravity - dv) / m, (n, h, 3)))
         # reference tensions: allocation of the reference wrench m q̈_d + G − F
         f_ref = m * a_ref[:, :h] + gravity - force
         if damp is not None:
             f_ref = f_ref - np.einsum("nkij,nkj->nki", damp, v_ref[:, :h] - lin_v)
-        t_ref = np.empty((n, h, 4))
-        feasible0 = np.ones(n, dtype=bool)
-        for g in plant.groups:
-            alloc = distribute_tensions(
-                pos[g].reshape(-1, 3), f_ref[g].reshape(-1, 3), plant.plants[g[0]]
-            )
-            t_ref[g] = alloc.tensions.reshape(len(g), h, 4)
-            feasible0[g] = alloc.feasible.reshape(len(g), h)[:, 0]
-        a_mat, b_mat, c_vec, x0 = self._stages(
-            q, v, tens, q_ref, v_ref, w_mat, damp, affine, t_ref, plant.mass[:, 0]
-        )
-        hess, grad, free = condense(a_mat, b_mat, c_vec, x0, self._q)
-        hess += self._r
-        # linear cost of the inputs in deviations: only the command rate has one
-        w_rate = self._w_rate[:, :, 0]
-        lin = np.zeros((n, h, NU))
-        lin[:, 0] += 2 * w_rate * (t_ref[:, 0] - self.prev_cmd)
-        step = t_ref[:, 1:] - t_ref[:, :-1]
-        lin[:, 1:] += 2 * w_rate[:, None] * step
-        lin[:, :-1] -= 2 * w_rate[:, None] * step
-        grad += lin.reshape(n, -1)
-        lo, hi = plant.tension_min[:, :, None], plant.tension_max[:, :, None]
-        z, solved = self.qp.solve(
-            hess, grad, (lo - t_ref).reshape(n, -1), (hi - t_ref).reshape(n, -1)
+        z, solved, free, t_ref, feasible0 = self._qp(
+            q, v, tens, q_ref, v_ref, pos, f_ref, damp, affine, plant
         )
         self.last_plan = z.reshape(n, h, NU) + t_ref  # the planned commands, N
-        self.last_prediction = free[:, 1] + np.einsum("nij,nj->ni", b_mat[:, 0], z[:, :NU])
+        self.last_prediction = free[:, 1] + np.einsum("nij,nj->ni", self._b0, z[:, :NU])
         cmd = self.last_plan[:, 0]
         self.solver_failures += ~solved | np.isnan(cmd[:, 0])
         # last_feasible: MPC's own command needed no clipping beyond the solver's tolerance
         # on the box constraints (an active bound is met to that tolerance, not clipped).
         # The reference allocation's clipping is not the controller's: it only matters
         # when the QP fails and T_ref,0 is sent instead.
-        tol = self.qp.bound_tol * np.maximum(1.0, hi[:, :, 0])
-        feasible = np.all((cmd >= lo[:, :, 0] - tol) & (cmd <= hi[:, :, 0] + tol), axis=1)
+        lo, hi = plant.tension_min, plant.tension_max
+        tol = self.qp.bound_tol * np.maximum(1.0, hi)
+        feasible = np.all((cmd >= lo - tol) & (cmd <= hi + tol), axis=1)
         failed = np.isnan(cmd[:, 0])
         cmd[failed] = t_ref[failed, 0]
         feasible[failed] = feasible0[failed]
         self.last_feasible = feasible
-        return np.clip(cmd, lo[:, :, 0], hi[:, :, 0])
+        return np.clip(cmd, lo, hi)
 
     def _wind_terms(self, x, n, lin_v, plant):
         """The true non-cable force F_k on the linearisation velocity and its damping D_k."""
@@ -467,31 +464,134 @@ class MPC:
         damp -= plant.damping[:, :, None, None] * eye
         return force, damp
 
-    def _stages(self, q, v, tens, q_ref, v_ref, w_mat, damp, affine, t_ref, mass):
-        """A_k, B_k, c_k and x_0 of the prediction in deviations from the reference.
+    def _qp(self, q, v, tens, q_ref, v_ref, pos, f_ref, damp, affine, plant):
+        """The condensed QP of every robot, and its solution: (z, solved, free, T_ref,
+        feasible T_ref,0).
 
-        Deviations δx = x − (q_d, q̇_d, T_ref), δu = u − T_ref keep every variable small
-        (mm, mm/s, N). The affine term of stage k is the model's step from the reference
-        minus the next reference point (zero for a dynamically consistent reference).
+        One parallel compiled call takes the structure matrices along ``pos`` and the
+        reference tensions (the §4 allocation of ``f_ref``), builds the stages in
+        deviations from the reference (δx = x − (q_d, q̇_d, T_ref), δu = u − T_ref: mm,
+        mm/s and N keep every variable small; the affine term of stage k is the model's
+        step from the reference minus the next reference point, zero for a dynamically
+        consistent reference), condenses them, adds the input weights and tries the
+        unconstrained minimiser; the QP solver is then called for the robots whose
+        minimiser leaves the box only. ``self._w0`` and ``self._b0`` keep W and B of the
+        first stage.
         """
         n, h = len(q), self.horizon
-        a_mat = np.zeros((n, h, NX, NX))
-        b_mat = np.zeros((n, h, NX, NU))
-        c = np.zeros((n, h, NX))
+        size = NU * h
+        if self._work is None or self._work[0].shape[0] != n:
+            self._work = (
+                np.zeros((n, h, NX, NX)), np.zeros((n, h, NX, NU)), np.zeros((n, h, NX)),
+                np.empty((n, size, size)), np.empty((n, size)), np.empty((n, h + 1, NX)),
+                np.empty((n, size)), np.zeros(n, dtype=np.bool_), np.empty((n, h, 3, 4)),
+                np.empty((n, h, NU)), np.zeros(n, dtype=np.bool_), np.empty((n, NX)),
+                np.empty((n, size)), np.empty((n, size)),
+            )  # fmt: skip
+        work = self._work
+        a_mat, b_mat, c, hess, grad, free, z, inside, w_mat, t_ref, feasible0 = work[:11]
+        x0, lo_d, hi_d = work[11:]
         if damp is None:
-            damp = np.zeros((n, h, 3, 3))
-        _stage_kernel(
-            w_mat, damp, t_ref, affine, q_ref, v_ref, mass, self._lag, self.dt, a_mat, b_mat, c
-        )
-        x0 = np.concatenate(
-            [MM * (q - q_ref[:, 0]), MM * (v - v_ref[:, 0]), tens - t_ref[:, 0]], axis=1
-        )
-        return a_mat, b_mat, c, x0
+            damp = self._no_damping(n)
+        _qp_kernel(
+            pos, np.ascontiguousarray(f_ref), plant.rows, plant.tension_min[:, 0],
+            plant.tension_max[:, 0], damp, affine, q_ref, v_ref, q, v, tens,
+            plant.mass[:, 0], self._lag, self.dt, self._q, self._r, self._w_rate[:, 0, 0],
+            self.prev_cmd, self.check_unconstrained,
+            w_mat, t_ref, feasible0, a_mat, b_mat, c, x0, hess, grad, free, lo_d, hi_d, z,
+            inside,
+        )  # fmt: skip
+        self._w0, self._b0 = w_mat[:, 0].copy(), b_mat[:, 0].copy()
+        z = z.copy()
+        solved = np.ones(n, dtype=bool)
+        self.qp.accept(inside, z)
+        rest = np.flatnonzero(~inside)
+        if len(rest):
+            # The kernel fills the lower triangle; the solvers take the whole matrix (OSQP
+            # every robot's: it solves the batch as one problem).
+            whole = np.arange(n) if self.solver == "osqp" else rest
+            part = hess[whole]
+            hess[whole] = np.tril(part) + np.swapaxes(np.tril(part, -1), 1, 2)
+            z[rest], solved[rest] = self.qp.solve(hess, grad, lo_d, hi_d, rest)
+        self.unconstrained_steps += inside
+        return z, solved, free.copy(), t_ref.copy(), feasible0.copy()
+
+    def _no_damping(self, n):
+        if self._zero_damp is None or self._zero_damp.shape[0] != n:
+            self._zero_damp = np.zeros((n, self.horizon, 3, 3))
+        return self._zero_damp
+
+
+@njit(cache=True, parallel=True)
+def _qp_kernel(pos, f_ref, rows, tmin, tmax, damp, affine, q_ref, v_ref, q, v, tens, mass,
+               lag, dt, qdiag, r, w_rate, prev_cmd, try_free,
+               w_mat, t_ref, feasible0, a_mat, b_mat, c, x0, hess, grad, free, lo, hi, z,
+               inside):  # fmt: skip
+    """Per robot: W and T_ref along the horizon, the stages, the condensing, the input
+    weights and the unconstrained minimiser (see ``MPC._qp``).
+
+    The input weights: ½ δUᵀ R δU plus the rate's linear term, 2 w_Δ (T_ref,0 − u_prev)
+    on u_0 and 2 w_Δ (T_ref,k − T_ref,k−1) on u_k minus the same on u_{k−1} (the rate
+    cost of the reference tensions' own steps). Only the lower triangle of ``hess`` is
+    written. ``inside`` says whether the minimiser lies in [lo, hi] (and is then the
+    QP's solution, ``z``); False for every robot unless ``try_free``.
+    """
+    n, h = pos.shape[0], pos.shape[1]
+    size = NU * h
+    for i in prange(n):
+        p = rows[i]
+        work = np.empty(WORK_SIZE)
+        for k in range(h):
+            x, y, zz = pos[i, k, 0], pos[i, k, 1], pos[i, k, 2]
+            for j in range(4):
+                dx = p[P_PULLEYS + 3 * j] - x
+                dy = p[P_PULLEYS + 3 * j + 1] - y
+                dz = p[P_PULLEYS + 3 * j + 2] - zz
+                inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
+                w_mat[i, k, 0, j] = dx * inv
+                w_mat[i, k, 1, j] = dy * inv
+                w_mat[i, k, 2, j] = dz * inv
+            ok_k, _ = allocate_one(
+                p, x, y, zz, f_ref[i, k, 0], f_ref[i, k, 1], f_ref[i, k, 2], tmin[i], tmax[i],
+                t_ref[i, k], work,
+            )  # fmt: skip
+            if k == 0:
+                feasible0[i] = ok_k
+            for j in range(NU):
+                lo[i, NU * k + j] = tmin[i] - t_ref[i, k, j]
+                hi[i, NU * k + j] = tmax[i] - t_ref[i, k, j]
+        for j in range(3):
+            x0[i, j] = MM * (q[i, j] - q_ref[i, 0, j])
+            x0[i, 3 + j] = MM * (v[i, j] - v_ref[i, 0, j])
+        for j in range(NU):
+            x0[i, 6 + j] = tens[i, j] - t_ref[i, 0, j]
+        _stage_one(i, w_mat, damp, t_ref, affine, q_ref, v_ref, mass, lag, dt, a_mat, b_mat, c)
+        condense_into(a_mat[i], b_mat[i], c[i], x0[i], qdiag[i], hess[i], grad[i], free[i], False)
+        for j in range(size):
+            for k in range(j + 1):
+                hess[i, j, k] += r[i, j, k]
+        w2 = 2.0 * w_rate[i]
+        for j in range(NU):
+            grad[i, j] += w2 * (t_ref[i, 0, j] - prev_cmd[i, j])
+            for k in range(1, h):
+                step = w2 * (t_ref[i, k, j] - t_ref[i, k - 1, j])
+                grad[i, NU * k + j] += step
+                grad[i, NU * (k - 1) + j] -= step
+        ok = False
+        if try_free:
+            factor = np.empty((size, size))
+            ok = cholesky_solve(hess[i], grad[i], factor, z[i])
+        if ok:
+            for j in range(size):
+                if not (lo[i, j] <= z[i, j] <= hi[i, j]):
+                    ok = False
+                    break
+        inside[i] = ok
 
 
 @njit(cache=True)
-def _stage_kernel(w_mat, damp, t_ref, affine, q_ref, v_ref, mass, lag, dt, a_mat, b_mat, c):
-    """A_k, B_k and c_k of every robot and stage, in place (see ``MPC._stages``).
+def _stage_one(i, w_mat, damp, t_ref, affine, q_ref, v_ref, mass, lag, dt, a_mat, b_mat, c):
+    """A_k, B_k and c_k of robot ``i`` at every stage, in place (see ``MPC._qp``).
 
     Rows q (mm), q̇ (mm/s), T (N); with h = dt²/2m:
     A = [[I, dt I + h D, MM h γ W], [0, I + (dt/m) D, MM (dt/m) β W], [0, 0, a I]],
@@ -499,32 +599,31 @@ def _stage_kernel(w_mat, damp, t_ref, affine, q_ref, v_ref, mass, lag, dt, a_mat
     from the reference (acceleration (W T_ref + D q̇_d)/m + affine) minus the next
     reference point.
     """
-    n, h = w_mat.shape[0], w_mat.shape[1]
-    for i in range(n):
-        m = mass[i]
-        a, beta, gamma = lag[i, 0], lag[i, 1], lag[i, 2]
-        half = 0.5 * dt * dt / m
-        for k in range(h):
-            for r in range(3):
-                a_mat[i, k, r, r] = 1.0
-                acc = affine[i, k, r]
-                for j in range(3):
-                    d = damp[i, k, r, j]
-                    a_mat[i, k, r, 3 + j] = half * d + (dt if r == j else 0.0)
-                    a_mat[i, k, 3 + r, 3 + j] = dt * d / m + (1.0 if r == j else 0.0)
-                    acc += d * v_ref[i, k, j] / m
-                for j in range(4):
-                    wq, wv = MM * half * w_mat[i, k, r, j], MM * dt / m * w_mat[i, k, r, j]
-                    a_mat[i, k, r, 6 + j] = gamma * wq
-                    a_mat[i, k, 3 + r, 6 + j] = beta * wv
-                    b_mat[i, k, r, j] = (1.0 - gamma) * wq
-                    b_mat[i, k, 3 + r, j] = (1.0 - beta) * wv
-                    acc += w_mat[i, k, r, j] * t_ref[i, k, j] / m
-                qr, vr = q_ref[i, k, r], v_ref[i, k, r]
-                c[i, k, r] = MM * (qr + dt * vr + 0.5 * dt * dt * acc - q_ref[i, k + 1, r])
-                c[i, k, 3 + r] = MM * (vr + dt * acc - v_ref[i, k + 1, r])
+    h = w_mat.shape[1]
+    m = mass[i]
+    a, beta, gamma = lag[i, 0], lag[i, 1], lag[i, 2]
+    half = 0.5 * dt * dt / m
+    for k in range(h):
+        for r in range(3):
+            a_mat[i, k, r, r] = 1.0
+            acc = affine[i, k, r]
+            for j in range(3):
+                d = damp[i, k, r, j]
+                a_mat[i, k, r, 3 + j] = half * d + (dt if r == j else 0.0)
+                a_mat[i, k, 3 + r, 3 + j] = dt * d / m + (1.0 if r == j else 0.0)
+                acc += d * v_ref[i, k, j] / m
             for j in range(4):
-                a_mat[i, k, 6 + j, 6 + j] = a
-                b_mat[i, k, 6 + j, j] = 1.0 - a
-                if k < h - 1:
-                    c[i, k, 6 + j] = t_ref[i, k, j] - t_ref[i, k + 1, j]
+                wq, wv = MM * half * w_mat[i, k, r, j], MM * dt / m * w_mat[i, k, r, j]
+                a_mat[i, k, r, 6 + j] = gamma * wq
+                a_mat[i, k, 3 + r, 6 + j] = beta * wv
+                b_mat[i, k, r, j] = (1.0 - gamma) * wq
+                b_mat[i, k, 3 + r, j] = (1.0 - beta) * wv
+                acc += w_mat[i, k, r, j] * t_ref[i, k, j] / m
+            qr, vr = q_ref[i, k, r], v_ref[i, k, r]
+            c[i, k, r] = MM * (qr + dt * vr + 0.5 * dt * dt * acc - q_ref[i, k + 1, r])
+            c[i, k, 3 + r] = MM * (vr + dt * acc - v_ref[i, k + 1, r])
+        for j in range(4):
+            a_mat[i, k, 6 + j, 6 + j] = a
+            b_mat[i, k, 6 + j, j] = 1.0 - a
+            if k < h - 1:
+                c[i, k, 6 + j] = t_ref[i, k, j] - t_ref[i, k + 1, j]

@@ -33,7 +33,7 @@ import numpy as np
 
 from baselines.policy import ForceController, as_gain, decode_batch, require_info
 from cable_env.sim.allocation import distribute_tensions
-from cable_env.sim.params import PlantParams
+from cable_env.sim.params import PlantParams, plant_row
 
 __all__ = [
     "INFO_KEYS",
@@ -82,6 +82,7 @@ class PlantArrays:
         self.tau = col(lambda p: p.actuator_tau)  # s
         self.tension_min = col(lambda p: p.tension_min)  # N
         self.tension_max = col(lambda p: p.tension_max)  # N
+        self.rows = np.stack([plant_row(p) for p in self.plants])  # the kernels' plant rows
         # Robots that share pulleys and bounds are allocated in one batched call.
         groups: dict[tuple, list[int]] = {}
         for i, p in enumerate(self.plants):

@@ -10,9 +10,11 @@ Prints, in one run (so the figures share the machine's state):
   native vector env at N = 4096, and that ratio;
 - MSMC + env, batched, steps/s at N = 4096 (when the baselines are installed);
 - MPC cost: milliseconds of ``predict`` per control step and robot for ``mpc`` and
-  ``mpc-oracle`` on ``paper`` at N = 1, 8 and 80 (budget 0.2 ms, ``docs/design.md`` §6);
-  ``--mpc-only`` runs just this section, ``--mpc-solvers daqp proxqp piqp osqp`` also
-  times each candidate QP solver of :mod:`baselines.box_qp` (``docs/mpc.md``);
+  ``mpc-oracle`` on ``paper`` at N = 1, 8 and 80 (budget 0.2 ms, ``docs/design.md`` §6),
+  next to the same rows with every QP sent to DAQP (their ratio is printed);
+  ``--mpc-only`` runs just this section, ``--mpc-solvers proxqp piqp osqp`` also
+  times each candidate QP solver of :mod:`baselines.box_qp` with every QP sent to it
+  (``docs/mpc.md``);
 - first-call latency (compilation, cold and cached) and memory per robot.
 
 Steps/s of a vector env count robot-steps (N per call). Each figure is the best of
@@ -142,12 +144,15 @@ MPC_BATCHES = (1, 8, 80)
 def print_mpc_costs(
     results: dict, scale: float, repeats: int, solvers: tuple[str, ...] = ()
 ) -> None:
-    """The MPC rows' cost at each batch size; with ``solvers``, each candidate's too."""
+    """The MPC rows' cost at each batch size, and the same rows with every QP sent to DAQP
+    (the unconstrained check off: the peer of the ratio printed); with ``solvers``, each
+    candidate solver's cost with every QP sent to it."""
     print("MPC cost (ms of predict per control step and robot; budget 0.2 ms)")
     steps = max(20, int(300 * scale))
-    for solver in (None, *solvers):
-        kwargs = {} if solver is None else {"solver": solver}
-        tag = "" if solver is None else f"_{solver}"
+    rows = [(None, {}), ("every QP to daqp", {"check_unconstrained": False})]
+    rows += [(s, {"solver": s, "check_unconstrained": False}) for s in solvers if s != "daqp"]
+    for label, kwargs in rows:
+        tag = "" if label is None else "_" + label.split()[-1] + ("_all" if kwargs else "")
         for name in ("mpc", "mpc-oracle"):
             costs = [mpc_cost(name, n, steps, repeats, **kwargs) for n in MPC_BATCHES]
             cells = []
@@ -155,8 +160,16 @@ def print_mpc_costs(
                 results[f"{name}{tag}_ms_per_step_robot_{n}"] = cost
                 cells.append(f"N = {n:<2d} {cost:7.3f}" if cost is not None else "")
             if costs[0] is not None:
-                label = name if solver is None else f"{name} [{solver}]"
-                print(f"  {label:<20s} {'  '.join(cells)}")
+                text = name if label is None else f"{name} [{label}]"
+                print(f"  {text:<30s} {'  '.join(cells)}")
+    for name in ("mpc", "mpc-oracle"):
+        fast = [results.get(f"{name}_ms_per_step_robot_{n}") for n in MPC_BATCHES]
+        slow = [results.get(f"{name}_daqp_all_ms_per_step_robot_{n}") for n in MPC_BATCHES]
+        if all(v is not None for v in fast + slow):
+            ratios = "  ".join(
+                f"N = {n:<2d} {f / s:7.3f}" for n, f, s in zip(MPC_BATCHES, fast, slow, strict=True)
+            )
+            print(f"  {name + ' / every QP to daqp':<30s} {ratios}")
 
 
 FIRST_CALL = """

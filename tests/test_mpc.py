@@ -12,7 +12,7 @@ from scipy.integrate import solve_ivp
 import baselines.box_qp as box_qp
 import cable_env
 from baselines import make_policy
-from baselines.condensing import condense
+from baselines.condensing import cholesky_solve, condense
 from baselines.mpc import MPC, NU, NX, lag_coefficients
 from cable_env.bench.evaluation import rollout
 from cable_env.scenarios import Scenario, get_scenario
@@ -92,26 +92,61 @@ def test_qp_predicts_the_first_step_of_the_plant(plant):
         np.testing.assert_allclose(q_pred + x1[:3] / 1000, info["q"][0], atol=atol)
 
 
-def test_problem_is_built_once_and_only_updated(monkeypatch):
-    """One solver per batch per run; every step is one batched solve of all robots."""
-    calls = {"build": 0, "solve": 0}
+@pytest.mark.parametrize("check", [True, False])
+def test_problem_is_built_once_and_only_updated(monkeypatch, check):
+    """One solver per batch per run. Every QP whose unconstrained minimiser leaves the box
+    goes to the solver, and only those (all of them without the check)."""
+    calls = {"build": 0, "solve": 0, "rows": 0}
     init, solve = box_qp.DaqpBatch.__init__, box_qp.DaqpBatch.solve
 
     def counted_init(self, *args):
         calls["build"] += 1
         return init(self, *args)
 
-    def counted_solve(self, *args):
+    def counted_solve(self, hess, grad, lo, hi, rows=None):
         calls["solve"] += 1
-        return solve(self, *args)
+        calls["rows"] += self.n if rows is None else len(rows)
+        return solve(self, hess, grad, lo, hi, rows)
 
     monkeypatch.setattr(box_qp.DaqpBatch, "__init__", counted_init)
     monkeypatch.setattr(box_qp.DaqpBatch, "solve", counted_solve)
-    spec = calm(duration=0.3)
-    policy = make_policy("mpc", params=spec.nominal, dt=DT)
-    rollout(policy, spec, [0, 1])
-    assert calls == {"build": 1, "solve": spec.steps}
+    # robot 0 hovers in calm air; robot 1 starts 1 m off, where the bounds bind at first
+    spec = calm(Hover(), duration=1.5)
+    envs = cable_env.vector_env.CableRobotVectorEnv(2, scenario=spec)
+    _, info = envs.reset(seed=[0, 1])
+    start = info["q_ref"][0] + np.array([[0.0, 0.0, 0.0], [1.0, 0.0, -0.5]])
+    obs, info = envs.reset(seed=[0, 1], options={"q0": start})
+    policy = make_policy("mpc", params=spec.nominal, dt=DT, check_unconstrained=check)
+    policy.reset(2)
+    for k in range(spec.steps):
+        action = policy.predict(obs, episode_start=np.full(2, k == 0))
+        obs, *_ = envs.step(action)
+    assert calls["build"] == 1
+    free = policy.unconstrained_steps
+    assert calls["rows"] == 2 * spec.steps - free.sum()
+    if check:
+        assert free[0] == spec.steps  # nothing binds for robot 0
+        assert 0 < free[1] < spec.steps  # robot 1: the solver while the bounds bind
+    else:
+        np.testing.assert_array_equal(free, [0, 0])
+        assert calls["solve"] == spec.steps
     np.testing.assert_array_equal(policy.solver_failures, [0, 0])
+
+
+def test_the_unconstrained_minimiser_is_the_solvers_answer_inside_the_box():
+    """Where no bound is active the Cholesky minimiser equals DAQP's solution."""
+    hess, grad, lo, hi = random_box_qps(4)
+    lo, hi = lo - 1e3, hi + 1e3  # a box so wide that no bound is active
+    ref, ok = box_qp.DaqpBatch(4, hess.shape[1], NU, 1e-9, 1000).solve(hess, grad, lo, hi)
+    assert ok.all()
+    for i in range(4):
+        z, factor = np.zeros(hess.shape[1]), np.zeros_like(hess[i])
+        assert cholesky_solve(hess[i], grad[i], factor, z)
+        np.testing.assert_allclose(z, ref[i], rtol=1e-9, atol=1e-9)
+    # and a Hessian that is not positive definite is reported, not solved
+    z = np.zeros(hess.shape[1])
+    assert not cholesky_solve(-hess[0], grad[0], np.zeros_like(hess[0]), z)
+    assert not z.any()
 
 
 def test_bounds_hold_exactly_and_bind_on_a_large_offset():
@@ -202,11 +237,11 @@ def test_unsolved_qps_are_counted_per_robot_and_clipping_is_reported(monkeypatch
     spec = calm(Hover(), duration=0.1, offset=(0.2, 0.0, 0.0))
     envs = cable_env.vector_env.CableRobotVectorEnv(2, scenario=spec)
     obs, _ = envs.reset(seed=[0, 1])
-    policy = make_policy("mpc", params=spec.nominal, dt=DT)
+    policy = make_policy("mpc", params=spec.nominal, dt=DT, check_unconstrained=False)
     policy.reset(2)
     policy.predict(obs, episode_start=np.array([True, True]))
     # robot 1's QP unsolved without an iterate: T_ref,0 is sent and the step counted
-    no_answer = lambda self, h, g, lo, hi: (  # noqa: E731
+    no_answer = lambda self, h, g, lo, hi, rows=None: (  # noqa: E731
         np.where([[False], [True]], np.nan, np.zeros_like(g)),
         np.array([True, False]),
     )
@@ -215,7 +250,10 @@ def test_unsolved_qps_are_counted_per_robot_and_clipping_is_reported(monkeypatch
     np.testing.assert_array_equal(policy.solver_failures, [0, 1])
     assert np.isfinite(policy.last_command).all()
     # a command 1 N above T_max is clipped: the controller's own clipping
-    above = lambda self, h, g, lo, hi: (hi + 1.0, np.ones(len(g), dtype=bool))  # noqa: E731
+    above = lambda self, h, g, lo, hi, rows=None: (  # noqa: E731
+        hi + 1.0,
+        np.ones(len(g), dtype=bool),
+    )
     monkeypatch.setattr(box_qp.DaqpBatch, "solve", above)
     policy.predict(obs)
     assert policy.last_feasible.tolist() == [False, False]
@@ -281,14 +319,25 @@ def test_condensed_problem_equals_the_explicit_products():
         np.testing.assert_allclose(free[i], f, rtol=1e-12, atol=1e-12)
 
 
-def test_mpc_solvers_give_the_same_closed_loop():
-    """The QP is the same whatever solves it: the commands agree to solver tolerance."""
-    spec = replace(get_scenario("paper"), duration=0.3)
-    errors = {}
-    for solver in box_qp.SOLVERS:
-        if importlib.util.find_spec({"proxqp": "proxsuite"}.get(solver, solver)) is None:
-            continue  # an optional candidate that is not installed
-        policy = make_policy("mpc", params=spec.nominal, dt=DT, solver=solver, eps=1e-8)
-        errors[solver] = rollout(policy, spec, [0]).traces[0].error
-    for solver, err in errors.items():
-        np.testing.assert_allclose(err, errors["daqp"], atol=1e-7, err_msg=solver)
+@pytest.mark.parametrize("check", [True, False])
+def test_mpc_solvers_give_the_same_closed_loop(check):
+    """The QP is the same whatever solves it, and whether the unconstrained minimiser is
+    tried first: the commands agree to solver tolerance (on ``paper``, and from a 1 m
+    offset where the bounds bind)."""
+    for spec in (
+        replace(get_scenario("paper"), duration=0.3),
+        calm(Hover(), duration=0.3, offset=(1.0, 0.0, -0.5)),
+    ):
+        errors = {}
+        for solver in box_qp.SOLVERS:
+            if importlib.util.find_spec({"proxqp": "proxsuite"}.get(solver, solver)) is None:
+                continue  # an optional candidate that is not installed
+            policy = make_policy(
+                "mpc", params=spec.nominal, dt=DT, solver=solver, eps=1e-8,
+                check_unconstrained=check,
+            )  # fmt: skip
+            errors[solver] = rollout(policy, spec, [0]).traces[0].error
+        reference = make_policy("mpc", params=spec.nominal, dt=DT, check_unconstrained=False)
+        expected = rollout(reference, spec, [0]).traces[0].error
+        for solver, err in errors.items():
+            np.testing.assert_allclose(err, expected, atol=1e-7, err_msg=solver)
