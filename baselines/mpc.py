@@ -244,7 +244,7 @@ class MPC:
         self._fresh = np.zeros(0, dtype=bool)
         self._work: tuple | None = None  # the QP's arrays, reused from step to step
         self._refs: tuple | None = None  # privileged: (q_d, q̇_d, q̈_d) per robot and step
-        self._zero_damp: np.ndarray | None = None
+        self._scratch: tuple | None = None
 
     # ------------------------------------------------------------------ protocol
     def prepare(
@@ -408,23 +408,12 @@ class MPC:
         # geometry along the reference; the first step at the measured position
         pos = q_ref[:, :h].copy()
         pos[:, 0] = q
-        m = plant.mass[:, :, None]  # (N, 1, 1)
-        gravity = plant.weight[:, None, :]  # (N, 1, 3)
         lin_v = v_ref[:, :h].copy()
         lin_v[:, 0] = v
-        if self.privileged:
-            force, damp = self._wind_terms(x, n, lin_v, plant)
-            dv = np.einsum("nkij,nkj->nki", damp, lin_v)
-        else:
-            force, damp, dv = d_hat[:, None, :], None, 0.0
-        # affine part of the acceleration: (F_k − G − D_k v_k)/m
-        affine = np.ascontiguousarray(np.broadcast_to((force - gravity - dv) / m, (n, h, 3)))
-        # reference tensions: allocation of the reference wrench m q̈_d + G − F
-        f_ref = m * a_ref[:, :h] + gravity - force
-        if damp is not None:
-            f_ref = f_ref - np.einsum("nkij,nkj->nki", damp, v_ref[:, :h] - lin_v)
+        # the disturbance over the horizon: d̂ held, or the true wind previewed
+        wind = self._wind_preview(x, n) if self.privileged else self._no_wind(n)
         z, solved, free, t_ref, feasible0 = self._qp(
-            q, v, tens, q_ref, v_ref, pos, f_ref, damp, affine, plant
+            q, v, tens, q_ref, v_ref, a_ref, pos, lin_v, wind, d_hat, plant
         )
         self.last_plan = z.reshape(n, h, NU) + t_ref  # the planned commands, N
         self.last_prediction = free[:, 1] + np.einsum("nij,nj->ni", self._b0, z[:, :NU])
@@ -443,33 +432,15 @@ class MPC:
         self.last_feasible = feasible
         return np.clip(cmd, lo, hi)
 
-    def _wind_terms(self, x, n, lin_v, plant):
-        """The true non-cable force F_k on the linearisation velocity and its damping D_k."""
-        wind = self._wind_preview(x, n)
-        rel = wind - lin_v
-        speed = np.linalg.norm(rel, axis=2, keepdims=True)
-        kd = plant.drag_gain[:, :, None]
-        # the true plant's force: drag on the relative airspeed, the extra force and
-        # the viscous damping −c·v (the same law as oracle's and the env's)
-        force = kd * speed * rel + plant.extra_force[:, None, :]
-        force = force - plant.damping[:, :, None] * lin_v
-        eye = np.eye(3)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            outer = np.where(
-                speed[..., None] > 0,
-                rel[..., :, None] * rel[..., None, :] / speed[..., None],
-                0.0,
-            )
-        damp = -kd[..., None] * (speed[..., None] * eye + outer)
-        damp -= plant.damping[:, :, None, None] * eye
-        return force, damp
-
-    def _qp(self, q, v, tens, q_ref, v_ref, pos, f_ref, damp, affine, plant):
+    def _qp(self, q, v, tens, q_ref, v_ref, a_ref, pos, lin_v, wind, d_hat, plant):
         """The condensed QP of every robot, and its solution: (z, solved, free, T_ref,
         feasible T_ref,0).
 
-        One parallel compiled call takes the structure matrices along ``pos`` and the
-        reference tensions (the §4 allocation of ``f_ref``), builds the stages in
+        One parallel compiled call takes the disturbance along the horizon (F_k and
+        D_k: ``d_hat`` held, or for ``mpc-oracle`` the true plant's wind force on the
+        linearisation velocity ``lin_v`` in the previewed ``wind``), the structure
+        matrices along ``pos`` and the reference tensions (the §4 allocation of the
+        reference wrench m q̈_d + G − F_k − D_k (q̇_d − lin_v)), builds the stages in
         deviations from the reference (δx = x − (q_d, q̇_d, T_ref), δu = u − T_ref: mm,
         mm/s and N keep every variable small; the affine term of stage k is the model's
         step from the reference minus the next reference point, zero for a dynamically
@@ -491,15 +462,15 @@ class MPC:
         work = self._work
         a_mat, b_mat, c, hess, grad, free, z, inside, w_mat, t_ref, feasible0 = work[:11]
         x0, lo_d, hi_d = work[11:]
-        if damp is None:
-            damp = self._no_damping(n)
+        damp, affine, f_ref = self._terms(n)
         _qp_kernel(
-            pos, np.ascontiguousarray(f_ref), plant.rows, plant.tension_min[:, 0],
-            plant.tension_max[:, 0], damp, affine, q_ref, v_ref, q, v, tens,
+            pos, plant.rows, plant.tension_min[:, 0], plant.tension_max[:, 0], self.privileged,
+            wind, lin_v, d_hat, plant.drag_gain[:, 0], plant.damping[:, 0], plant.extra_force,
+            plant.weight[:, 2], q_ref, v_ref, a_ref, q, v, tens,
             plant.mass[:, 0], self._lag, self.dt, self._q, self._r, self._w_rate[:, 0, 0],
             self.prev_cmd, self.check_unconstrained,
-            w_mat, t_ref, feasible0, a_mat, b_mat, c, x0, hess, grad, free, lo_d, hi_d, z,
-            inside,
+            damp, affine, f_ref, w_mat, t_ref, feasible0, a_mat, b_mat, c, x0, hess, grad,
+            free, lo_d, hi_d, z, inside,
         )  # fmt: skip
         self._w0, self._b0 = w_mat[:, 0].copy(), b_mat[:, 0].copy()
         z = z.copy()
@@ -516,20 +487,30 @@ class MPC:
         self.unconstrained_steps += inside
         return z, solved, free.copy(), t_ref.copy(), feasible0.copy()
 
-    def _no_damping(self, n):
-        if self._zero_damp is None or self._zero_damp.shape[0] != n:
-            self._zero_damp = np.zeros((n, self.horizon, 3, 3))
-        return self._zero_damp
+    def _terms(self, n):
+        """Scratch for the kernel's D_k (N, H, 3, 3), affine term and reference wrench."""
+        if self._scratch is None or self._scratch[0].shape[0] != n:
+            h = self.horizon
+            self._scratch = (
+                np.zeros((n, h, 3, 3)), np.empty((n, h, 3)), np.empty((n, h, 3))
+            )  # fmt: skip
+        return self._scratch
+
+    def _no_wind(self, n):
+        return np.zeros((n, self.horizon, 3))
 
 
 @njit(cache=True, parallel=True)
-def _qp_kernel(pos, f_ref, rows, tmin, tmax, damp, affine, q_ref, v_ref, q, v, tens, mass,
-               lag, dt, qdiag, r, w_rate, prev_cmd, try_free,
-               w_mat, t_ref, feasible0, a_mat, b_mat, c, x0, hess, grad, free, lo, hi, z,
-               inside):  # fmt: skip
-    """Per robot: W and T_ref along the horizon, the stages, the condensing, the input
-    weights and the unconstrained minimiser (see ``MPC._qp``).
+def _qp_kernel(pos, rows, tmin, tmax, privileged, wind, lin_v, d_hat, kd, c_v, f_ext, weight,
+               q_ref, v_ref, a_ref, q, v, tens, mass, lag, dt, qdiag, r, w_rate, prev_cmd,
+               try_free, damp, affine, f_ref, w_mat, t_ref, feasible0, a_mat, b_mat, c, x0,
+               hess, grad, free, lo, hi, z, inside):  # fmt: skip
+    """Per robot: the disturbance terms, W and T_ref along the horizon, the stages, the
+    condensing, the input weights and the unconstrained minimiser (see ``MPC._qp``).
 
+    F_k is d̂ held (D_k = 0), or with ``privileged`` the true plant's non-cable force on
+    the relative airspeed V_w − v_k, F_k = k_d |V_w − v_k| (V_w − v_k) + F_ext − c_v v_k,
+    and its damping D_k = ∂F_k/∂v = −k_d (|r| I + r rᵀ/|r|) − c_v I (r = V_w − v_k).
     The input weights: ½ δUᵀ R δU plus the rate's linear term, 2 w_Δ (T_ref,0 − u_prev)
     on u_0 and 2 w_Δ (T_ref,k − T_ref,k−1) on u_k minus the same on u_{k−1} (the rate
     cost of the reference tensions' own steps). Only the lower triangle of ``hess`` is
@@ -540,7 +521,33 @@ def _qp_kernel(pos, f_ref, rows, tmin, tmax, damp, affine, q_ref, v_ref, q, v, t
     size = NU * h
     for i in prange(n):
         p = rows[i]
+        m = mass[i]
         work = np.empty(WORK_SIZE)
+        force = np.empty(3)
+        for k in range(h):
+            if privileged:
+                r0 = wind[i, k, 0] - lin_v[i, k, 0]
+                r1 = wind[i, k, 1] - lin_v[i, k, 1]
+                r2 = wind[i, k, 2] - lin_v[i, k, 2]
+                speed = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+                rel = (r0, r1, r2)
+                for a in range(3):
+                    force[a] = kd[i] * speed * rel[a] + f_ext[i, a] - c_v[i] * lin_v[i, k, a]
+                    for b in range(3):
+                        outer = rel[a] * rel[b] / speed if speed > 0 else 0.0
+                        diag = speed if a == b else 0.0
+                        damp[i, k, a, b] = -kd[i] * (diag + outer) - (c_v[i] if a == b else 0.0)
+            else:
+                for a in range(3):
+                    force[a] = d_hat[i, a]
+            for a in range(3):
+                g = weight[i] if a == 2 else 0.0
+                dv, dref = 0.0, 0.0
+                for b in range(3):
+                    dv += damp[i, k, a, b] * lin_v[i, k, b]
+                    dref += damp[i, k, a, b] * (v_ref[i, k, b] - lin_v[i, k, b])
+                affine[i, k, a] = (force[a] - g - dv) / m
+                f_ref[i, k, a] = m * a_ref[i, k, a] + g - force[a] - dref
         for k in range(h):
             x, y, zz = pos[i, k, 0], pos[i, k, 1], pos[i, k, 2]
             for j in range(4):
