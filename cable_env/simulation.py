@@ -100,11 +100,15 @@ class ScenarioPool:
     """What an environment draws its episodes from: one scenario, a generator, or several.
 
     With several entries each reset picks one uniformly with the robot's generator; a
-    generator entry is then sampled with the same generator.
+    generator entry is then sampled with the same generator. With ``per_robot`` (a list
+    of one entry per robot) robot i always runs entry i: the pick draws nothing, so robot
+    i's episode is the one a single-scenario env of entry i gives with the same seed.
     """
 
     def __init__(
-        self, spec: str | Path | ScenarioLike | Sequence[str | Path | ScenarioLike] | None
+        self,
+        spec: str | Path | ScenarioLike | Sequence[str | Path | ScenarioLike] | None,
+        per_robot: bool = False,
     ):
         if spec is None:  # not given (as in ``reset(options={"scenario": None})``)
             spec = DEFAULT_SCENARIO
@@ -131,6 +135,7 @@ class ScenarioPool:
                     f"scenario: {other.name!r} and {first.name!r} use different control steps"
                 )
         self.entries = entries
+        self.per_robot = bool(per_robot)
         self.nominal: PlantParams = first.nominal
         self.dt = first.plant.dt
         self.substeps = first.plant.substeps
@@ -146,12 +151,25 @@ class ScenarioPool:
             not isinstance(e, _Scenario) or e.turbulent or e.sensor.noisy for e in self.entries
         )
 
-    def draw(self, rng: np.random.Generator) -> _Scenario:
-        entry = (
-            self.entries[0]
-            if len(self.entries) == 1
-            else self.entries[int(rng.integers(len(self.entries)))]
-        )
+    def check_robots(self, num_robots: int) -> None:
+        """Raise unless a per-robot pool has exactly one entry per robot."""
+        if self.per_robot and len(self.entries) != num_robots:
+            raise ValueError(
+                f"per_robot_scenarios: expected a list of {num_robots} scenarios (one per "
+                f"robot), got {len(self.entries)}"
+            )
+
+    def entry(self, robot: int) -> ScenarioLike:
+        """Robot ``robot``'s entry: its own in a per-robot pool, else the first (what a
+        robot's plant and frame are taken from before it draws)."""
+        return self.entries[robot] if self.per_robot else self.entries[0]
+
+    def draw(self, rng: np.random.Generator, robot: int = 0) -> _Scenario:
+        """The concrete scenario of robot ``robot``'s next episode, drawn with ``rng``."""
+        if self.per_robot or len(self.entries) == 1:
+            entry = self.entry(robot)
+        else:
+            entry = self.entries[int(rng.integers(len(self.entries)))]
         return entry.sample(rng)
 
 
@@ -233,6 +251,7 @@ class Simulation:
 
     # ----------------------------------------------------------------------- settings
     def set_pool(self, pool: ScenarioPool) -> None:
+        pool.check_robots(self.n)
         self.pool = pool
         self.nominal = pool.nominal
         settings = L.SETTINGS.pack(
@@ -286,7 +305,7 @@ class Simulation:
         """
         for j, i in enumerate(idx):
             rng = self.rngs[i]
-            enc = encode_scenario(self.pool.draw(rng))
+            enc = encode_scenario(self.pool.draw(rng, int(i)))
             self.encoded[i] = enc
             self.plant[i] = enc.plant
             self.wind[i] = enc.wind
@@ -319,15 +338,28 @@ class Simulation:
             for i in np.flatnonzero(self.ints[:, L.I_ROW] >= self.noise.shape[1]):
                 self._refill(i, int(self.ints[i, L.I_STEP]) + 1)
 
-    def check_start(self, q0: np.ndarray, name: str) -> None:
-        """Raise if any start position lies outside the frame or is not finite."""
-        p = self.pool.entries[0].plant
-        hi = np.array([p.frame_length, p.frame_width, p.pulley_height])
+    def check_start(
+        self,
+        q0: np.ndarray,
+        name: str,
+        idx: np.ndarray | None = None,
+        pool: ScenarioPool | None = None,
+    ) -> None:
+        """Raise if any start position lies outside the frame or is not finite.
+
+        ``q0`` holds one row per robot of ``idx`` (default: robot 0), each checked
+        against the frame of the entry that robot runs in ``pool`` (default: the
+        current one).
+        """
+        pool = self.pool if pool is None else pool
+        robots = np.zeros(len(q0), dtype=np.int64) if idx is None else np.asarray(idx)
+        plants = [pool.entry(int(i)).plant for i in robots]
+        hi = np.array([[p.frame_length, p.frame_width, p.pulley_height] for p in plants])
         bad = ~np.isfinite(q0).all(axis=-1) | ((q0 <= 0) | (q0 >= hi)).any(axis=-1)
         if bad.any():
             raise ValueError(
                 f"options[{name!r}] = {q0[bad][0].tolist()} is outside the frame "
-                f"(0, {hi.tolist()}) m"
+                f"(0, {hi[bad][0].tolist()}) m"
             )
 
 

@@ -46,8 +46,26 @@ class CableRobotVectorEnv(VectorEnv):
     - ``DISABLED``: nothing resets by itself; ``reset(options={"reset_mask": mask})``
       resets the masked robots.
 
-    Reset options: ``q0`` / ``qd0`` as (3,) or (N, 3), ``scenario`` (stays selected),
-    ``reset_mask`` (N,) bool. Scenarios given as a list are drawn per robot and episode.
+    Scenarios: ``scenario`` is one scenario (or generator) for every robot, or a list of
+    them from which each robot draws one per episode with its own generator. With
+    ``per_robot_scenarios=True`` the list holds ``num_envs`` scenarios and robot i always
+    runs the i-th: nothing is drawn for the pick, so robot i equals a single env of
+    scenario i seeded alike (the evaluator runs many scenarios in one env this way). The
+    scenarios of one env share the nominal plant, the control step and the substeps.
+
+    Reset options: ``q0`` / ``qd0`` as (3,) or (N, 3), checked against the frame of each
+    robot's scenario; ``scenario`` (stays selected; in a per-robot env again a list of
+    ``num_envs``, robot i the i-th); ``reset_mask`` (N,) bool.
+
+    Args:
+        num_envs: number of robots N.
+        scenario: a name, ``.toml`` path, scenario or generator, or a list of these.
+        action_mode: ``"tension"`` or ``"wrench"`` (as the single env).
+        render_mode: ``"rgb_array"`` (robot 0) or None.
+        task: reward weights, failure bound and wrench scale.
+        autoreset_mode: see Autoreset above.
+        per_robot_scenarios: with a list of ``num_envs`` scenarios, robot i always runs
+            the i-th; a list of any other length is refused.
     """
 
     metadata = {
@@ -64,8 +82,10 @@ class CableRobotVectorEnv(VectorEnv):
         render_mode: str | None = None,
         task: TaskParams | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        per_robot_scenarios: bool = False,
     ) -> None:
-        self._sim = Simulation(num_envs, ScenarioPool(scenario), action_mode, task)
+        pool = ScenarioPool(scenario, per_robot=per_robot_scenarios)
+        self._sim = Simulation(num_envs, pool, action_mode, task)
         self.num_envs = self._sim.n
         self.action_mode = action_mode
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -87,8 +107,11 @@ class CableRobotVectorEnv(VectorEnv):
     @property
     def params(self) -> tuple[PlantParams, ...]:
         """True plant of each robot's current episode."""
-        first = self._sim.pool.entries[0].plant
-        return tuple(first if e is None else e.scenario.plant for e in self._sim.encoded)
+        pool = self._sim.pool
+        return tuple(
+            pool.entry(i).plant if e is None else e.scenario.plant
+            for i, e in enumerate(self._sim.encoded)
+        )
 
     @property
     def nominal_params(self) -> PlantParams:
@@ -152,10 +175,14 @@ class CableRobotVectorEnv(VectorEnv):
         idx = np.flatnonzero(mask)
         q0 = self._rows_option(options, "q0", idx)
         qd0 = self._rows_option(options, "qd0", idx)
-        if q0 is not None:
-            self._sim.check_start(q0, "q0")
+        pool = None
         if options.get("scenario") is not None:
-            self._sim.set_pool(ScenarioPool(options["scenario"]))
+            pool = ScenarioPool(options["scenario"], per_robot=self._sim.pool.per_robot)
+            pool.check_robots(n)
+        if q0 is not None:  # against the frames of the scenarios the episodes will run
+            self._sim.check_start(q0, "q0", idx, pool)
+        if pool is not None:
+            self._sim.set_pool(pool)
         for i in idx:
             if seeds[i] is not None or self._sim.rngs[i] is None:
                 self._sim.rngs[i], _ = seeding.np_random(seeds[i])
