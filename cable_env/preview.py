@@ -41,7 +41,8 @@ def _check_seeds(seeds: Sequence[int]) -> list[int]:
 
 
 def wind_series(
-    scenario: str | Path | ScenarioLike, seeds: Sequence[int]
+    scenario: str | Path | ScenarioLike | Sequence[str | Path | ScenarioLike],
+    seeds: Sequence[int],
 ) -> tuple[np.ndarray, tuple[Scenario, ...]]:
     """The true wind velocity of each seed's episode at the control-step times.
 
@@ -54,7 +55,9 @@ def wind_series(
     value from the same compiled primitives.
 
     Args:
-        scenario: a registered name, a ``.toml`` path, a scenario or a generator.
+        scenario: a registered name, a ``.toml`` path, a scenario or a generator, for
+            every seed; or a sequence of these, one per seed (row i is then the wind of
+            scenario i with seed i, as the single-scenario call gives it).
         seeds: episode seeds, as given to ``env.reset(seed=...)``.
 
     Returns:
@@ -65,7 +68,10 @@ def wind_series(
     """
     seeds = _check_seeds(seeds)
     n = len(seeds)
-    sim = Simulation(n, ScenarioPool(scenario), "tension")
+    one = isinstance(scenario, (str, Path, Scenario)) or hasattr(scenario, "sample")
+    if not one and isinstance(scenario, Sequence) and len(scenario) != n:
+        raise ValueError(f"wind_series: {len(scenario)} scenarios for {n} seeds; give one per seed")
+    sim = Simulation(n, ScenarioPool(scenario, per_robot=not one), "tension")
     for i, s in enumerate(seeds):
         sim.rngs[i], _ = seeding.np_random(s)
     obs = np.empty((n, O.OBS_SIZE), dtype=np.float32)
