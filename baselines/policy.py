@@ -10,11 +10,16 @@ Every policy is batched over N robots and deterministic when asked:
   ``info`` is read only by policies with ``privileged = True`` (``oracle``,
   ``mpc-oracle``); every other policy sees the observation alone, never the true wind
   or state.
-- optionally ``prepare(scenario, seeds, plants)``: called by the evaluator's ``rollout``
-  after the environment's reset and before the first step, with the scenario, the seeds
-  and each robot's true plant (a tuple of :class:`~cable_env.sim.params.PlantParams`). Only
+- optionally ``prepare(scenario, seeds, plants)``: called by the evaluator after the
+  environment's reset and before the first step, with the scenario (one for every robot,
+  or a list of one per robot when the evaluator batches scenarios), each robot's seed and
+  each robot's true plant (a tuple of :class:`~cable_env.sim.params.PlantParams`). Only
   privileged references use it (the true plant, the wind preview); the observation-only
   policies do not define it.
+
+Robots are independent: a robot's action depends on its own observations only, since
+the evaluator runs many scenarios in one batch (and feeds a robot whose episode has
+ended its last observation until the batch ends).
 
 Observer policies start each episode from d̂₀ = m q̈_d(0) + G − W(q₀) T₀ (nominal model,
 measured tensions), not from zero: an episode starts with the payload in the motion the
