@@ -14,7 +14,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from cable_env.bench.commandline import error_message
-from cable_env.bench.evaluation import evaluate
+from cable_env.bench.evaluation import batches, evaluate
 from cable_env.bench.policies import policy_name
 from cable_env.bench.records import PolicyResult
 from cable_env.task.reward import TaskParams
@@ -84,32 +84,56 @@ def evaluate_policy(
     (and ``ladders``, the :class:`~cable_env.bench.stress.LadderInfo` of the levels among
     ``scenarios``).
 
-    ``parts`` maps scenario names to :func:`evaluate` results computed elsewhere (the
-    Ray workers of ``--ray``); they are combined exactly as the ones computed here.
+    The scenarios that can share an env (:func:`~cable_env.bench.evaluation.batches`)
+    run as one batched :func:`evaluate` each, with one policy built for the batch from
+    its first scenario (nominal plant, dt, and true plant: a privileged policy takes
+    each robot's true plant from ``prepare``). ``parts`` maps scenario names to
+    :func:`evaluate` results computed elsewhere (the Ray workers of ``--ray``); they are
+    combined exactly as the ones computed here, and nothing runs here.
     """
-    done, privileged, provenance = [], False, None
-    for spec in scenarios:
+    done: list[list[Any]] = [[] for _ in scenarios]
+    privileged, provenance = False, None
+    for chunk in batches(scenarios, len(seeds)):
+        group = [scenarios[j] for j in chunk]
+        first = group[0]
         policy = make_policy(
-            name, spec.nominal, spec.plant.dt, model=model, preset=preset, true_params=spec.plant
-        )
+            name, first.nominal, first.plant.dt, model=model, preset=preset,
+            true_params=first.plant,
+        )  # fmt: skip
         privileged = bool(getattr(policy, "privileged", False))
         if hasattr(policy, "provenance"):  # a user's controller: where its code came from
             provenance = policy.provenance
         try:
             if parts is not None:
-                part = parts[spec.name]
+                results = [[*parts[spec.name].scenarios] for spec in group]
             else:
-                part = evaluate(policy, [spec], seeds, audits=audits)
+                results = [[r] for r in evaluate(policy, group, seeds, audits=audits).scenarios]
         except (ValueError, FloatingPointError) as exc:
-            # Name the scenario and the policy (once: a metric's message names the first).
-            where, message = f"scenario {spec.name!r}", error_message(exc)
-            if message.startswith(where):
-                raise ValueError(message.replace(where, f"{where} ({name})", 1)) from exc
-            raise ValueError(f"{where} ({name}): {message}") from exc
-        done.extend(part.scenarios)
+            raise _named(exc, group, name) from exc
+        for j, result in zip(chunk, results, strict=True):
+            done[j] = result
         if bar is not None:
-            bar.update(1)
+            bar.update(len(chunk))
     result = PolicyResult.combine(
-        done, policy=policy_name(name), privileged=privileged, provenance=provenance
-    )
+        [r for rs in done for r in rs], policy=policy_name(name), privileged=privileged,
+        provenance=provenance,
+    )  # fmt: skip
     return dataclasses.replace(result, ladders=tuple(ladders))
+
+
+def _named(exc: BaseException, group: Sequence[Any], policy: str) -> ValueError:
+    """The error of a batch of scenarios as one line naming the scenario and the policy.
+
+    A message that names one of the batch's scenarios already (a metric's) gets the
+    policy after that name; any other names the batch's scenario, or its first and last.
+    """
+    message = error_message(exc)
+    for spec in group:
+        where = f"scenario {spec.name!r}"
+        if message.startswith(where):
+            return ValueError(message.replace(where, f"{where} ({policy})", 1))
+    if len(group) == 1:
+        where = f"scenario {group[0].name!r}"
+    else:
+        where = f"scenarios {group[0].name!r} … {group[-1].name!r} (a batch of {len(group)})"
+    return ValueError(f"{where} ({policy}): {message}")
