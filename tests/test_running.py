@@ -28,7 +28,9 @@ def test_parts_computed_elsewhere_combine_as_the_policy_s_own_run(monkeypatch):
     specs = [dataclasses.replace(get_scenario(n), duration=0.5) for n in ("paper", "eog")]
     here = running.evaluate_policy("pid", specs, [0, 1], make_policy, None, "tuned")
     parts = {
-        spec.name: evaluate(make_policy("pid", spec.nominal, spec.plant.dt), [spec], [0, 1])
+        spec.name: evaluate(
+            make_policy("pid", spec.nominal, spec.plant.dt), [spec], [0, 1]
+        ).scenarios[0]
         for spec in specs
     }
 

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from cable_env.bench import running, submissions
-from cable_env.bench.evaluation import evaluate
+from cable_env.bench.evaluation import batches, evaluate
 from cable_env.bench.policies import is_user_policy, learned_names, policy_name
 from cable_env.bench.reporting import leaderboard_doc, run_meta, write_leaderboard
 from cable_env.bench.scoring import BASELINE, REFERENCE, TRACKS
@@ -25,19 +25,23 @@ from cable_env.identity import IDENTITY_VERSION, is_current_hash, scenario_hash
 __all__ = ["leaderboard", "merge", "merge_target", "ray_installed"]
 
 
-def _ray_part(make_policy, name, spec, seeds, model, preset, audit, cwd):
-    """One (policy, scenario) cell of the leaderboard on a Ray worker: the serial calls."""
+def _ray_part(make_policy, name, specs, seeds, model, preset, audits, cwd):
+    """One (policy, batch of scenarios) cell of the leaderboard on a Ray worker: the
+    serial calls of :func:`~cable_env.bench.running.evaluate_policy` for that batch."""
     import os
 
     os.chdir(cwd)  # relative model paths and user modules resolve as on the driver
+    first = specs[0]
     policy = make_policy(
-        name, spec.nominal, spec.plant.dt, model=model, preset=preset, true_params=spec.plant
+        name, first.nominal, first.plant.dt, model=model, preset=preset, true_params=first.plant
     )
-    return evaluate(policy, [spec], seeds, audits={spec.name: audit})
+    return evaluate(policy, specs, seeds, audits=audits)
 
 
 def _ray_grid(address, entries, scenarios, seeds, make_policy, args, audits, bar):
-    """``--ray``: every (policy, scenario) as a Ray task; ``{policy: {scenario: part}}``."""
+    """``--ray``: every (policy, batch of scenarios) as a Ray task, the batches the serial
+    run makes (:func:`~cable_env.bench.evaluation.batches`), so that every robot shares
+    its env with the same others; ``{policy: {scenario: ScenarioResult}}``."""
     import os
 
     import ray
@@ -52,27 +56,28 @@ def _ray_grid(address, entries, scenarios, seeds, make_policy, args, audits, bar
         cells = {}
         for name in entries:
             model = args.model if name in learned else None
-            for spec in scenarios:
+            for chunk in batches(scenarios, len(seeds)):
+                group = [scenarios[j] for j in chunk]
                 ref = task.remote(
-                    make_policy, name, spec, seeds, model, args.preset, audits[spec.name],
-                    os.getcwd(),
+                    make_policy, name, group, seeds, model, args.preset,
+                    {spec.name: audits[spec.name] for spec in group}, os.getcwd(),
                 )  # fmt: skip
-                cells[ref] = (name, spec.name)
+                cells[ref] = (name, group)
         parts: dict[str, dict[str, Any]] = {name: {} for name in entries}
         pending = list(cells)
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
+            name, group = cells[done[0]]
             try:
                 part = ray.get(done[0])
             except RayTaskError as exc:  # the worker's own error, without Ray's traceback
-                name, scenario = cells[done[0]]
-                raise ValueError(f"scenario {scenario!r} ({name}): {exc.cause}") from None
+                raise running.named_error(exc.cause, group, name) from None
             except RayError as exc:
                 raise ValueError(f"--ray: {type(exc).__name__}: {exc}") from None
-            name, scenario = cells[done[0]]
-            parts[name][scenario] = part
+            for result in part.scenarios:
+                parts[name][result.name] = result
             if bar is not None:
-                bar.update(1)
+                bar.update(len(group))
     finally:
         if started:
             ray.shutdown()

@@ -145,8 +145,8 @@ def build_parser(description: str) -> argparse.ArgumentParser:
         nargs="?",
         const="local",
         metavar="ADDRESS",
-        help="with --leaderboard: run the policy × scenario grid as Ray tasks, on a local "
-        "Ray or the cluster at ADDRESS (e.g. auto); the results are the serial run's",
+        help="with --leaderboard: run each policy's batches of scenarios as Ray tasks, on a "
+        "local Ray or the cluster at ADDRESS (e.g. auto); the results are the serial run's",
     )
     return p
 

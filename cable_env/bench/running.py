@@ -19,7 +19,15 @@ from cable_env.bench.policies import policy_name
 from cable_env.bench.records import PolicyResult
 from cable_env.task.reward import TaskParams
 
-__all__ = ["FAILED_RMSE", "PolicyFactory", "audits", "evaluate_policy", "probe_policy", "progress"]
+__all__ = [
+    "FAILED_RMSE",
+    "PolicyFactory",
+    "audits",
+    "evaluate_policy",
+    "named_error",
+    "probe_policy",
+    "progress",
+]
 
 PolicyFactory = Callable[..., Any]
 
@@ -87,11 +95,12 @@ def evaluate_policy(
     The scenarios that can share an env (:func:`~cable_env.bench.evaluation.batches`)
     run as one batched :func:`evaluate` each, with one policy built for the batch from
     its first scenario (nominal plant, dt, and true plant: a privileged policy takes
-    each robot's true plant from ``prepare``). ``parts`` maps scenario names to
-    :func:`evaluate` results computed elsewhere (the Ray workers of ``--ray``); they are
-    combined exactly as the ones computed here, and nothing runs here.
+    each robot's true plant from ``prepare``). ``parts`` maps scenario names to their
+    :class:`~cable_env.bench.records.ScenarioResult` computed elsewhere (by the Ray
+    workers of ``--ray``, on the same batches); they are combined exactly as the ones
+    computed here, and nothing runs here.
     """
-    done: list[list[Any]] = [[] for _ in scenarios]
+    done: list[Any] = [None] * len(scenarios)
     privileged, provenance = False, None
     for chunk in batches(scenarios, len(seeds)):
         group = [scenarios[j] for j in chunk]
@@ -105,23 +114,22 @@ def evaluate_policy(
             provenance = policy.provenance
         try:
             if parts is not None:
-                results = [[*parts[spec.name].scenarios] for spec in group]
+                results = [parts[spec.name] for spec in group]
             else:
-                results = [[r] for r in evaluate(policy, group, seeds, audits=audits).scenarios]
+                results = evaluate(policy, group, seeds, audits=audits).scenarios
         except (ValueError, FloatingPointError) as exc:
-            raise _named(exc, group, name) from exc
+            raise named_error(exc, group, name) from exc
         for j, result in zip(chunk, results, strict=True):
             done[j] = result
         if bar is not None:
             bar.update(len(chunk))
     result = PolicyResult.combine(
-        [r for rs in done for r in rs], policy=policy_name(name), privileged=privileged,
-        provenance=provenance,
-    )  # fmt: skip
+        done, policy=policy_name(name), privileged=privileged, provenance=provenance
+    )
     return dataclasses.replace(result, ladders=tuple(ladders))
 
 
-def _named(exc: BaseException, group: Sequence[Any], policy: str) -> ValueError:
+def named_error(exc: BaseException, group: Sequence[Any], policy: str) -> ValueError:
     """The error of a batch of scenarios as one line naming the scenario and the policy.
 
     A message that names one of the batch's scenarios already (a metric's) gets the
