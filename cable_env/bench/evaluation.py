@@ -359,7 +359,9 @@ def evaluate(
     """
     from cable_env.bench.audit import audit_scenario
 
-    if batch is not None and (isinstance(batch, bool) or not isinstance(batch, int) or batch < 1):
+    if batch is not None and (
+        isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 1
+    ):
         raise ValueError(f"batch must be a positive number of robots, got {batch!r}")
     specs = [resolve_scenario(item) for item in scenarios]
     found = [(audits or {}).get(spec.name) for spec in specs]
