@@ -181,8 +181,18 @@ def zero_last_layer(model: Any, log_std: float = -1.5) -> None:
             raise TypeError(f"unsupported model type {type(model).__name__}")
 
 
+INFERENCE_ROWS = 8
+"""Robots per network call at evaluation. The network always sees blocks of this many
+rows (the last one padded), so a robot's action does not depend on how many robots share
+its batch: torch's matrix kernels round differently at different batch sizes, and the
+evaluator batches scenarios together."""
+
+
 class ResidualPolicy:
-    """Evaluation policy of a trained residual agent (the shared policy protocol)."""
+    """Evaluation policy of a trained residual agent (the shared policy protocol).
+
+    Its actions are the same whatever the batch holds (:data:`INFERENCE_ROWS`).
+    """
 
     privileged = False
 
@@ -222,7 +232,13 @@ class ResidualPolicy:
         if len(batch) != self.num_envs:
             self.reset(len(batch))
         aug = self.core.observe(batch, episode_start)
-        residual, _ = self.model.predict(aug, deterministic=deterministic)
+        n, rows = len(aug), INFERENCE_ROWS
+        padded = np.concatenate([aug, np.repeat(aug[-1:], -n % rows, axis=0)])
+        blocks = [
+            self.model.predict(padded[i : i + rows], deterministic=deterministic)[0]
+            for i in range(0, len(padded), rows)
+        ]
+        residual = np.concatenate(blocks)[:n]
         action = self.core.act(residual)
         return action[0] if single else action
 

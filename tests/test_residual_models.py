@@ -212,3 +212,25 @@ def test_vecnormalize_pickle_is_read_only_when_trusted_and_checked(tmp_path):
     stats.write_bytes(b"\x80\x04garbage")
     with pytest.raises(ValueError, match=rf"^{stats}: cannot read it \(\w+"):
         _load_shipped_like(model, trust_pickle=True)
+
+
+def test_a_robots_action_does_not_depend_on_its_batch():
+    """The shipped model on 1, 5 and 256 robots: each robot's action is bit for bit the
+    same whatever else its batch holds (the evaluator batches scenarios together; torch
+    rounds a 256-row product differently from a 5-row one)."""
+    import numpy as np
+
+    from cable_env.vector_env import CableRobotVectorEnv
+
+    envs = CableRobotVectorEnv(256, scenario="dryden-severe")
+    obs, _ = envs.reset(seed=list(range(256)))
+    policy = _load_shipped_like(SHIPPED)
+    actions = {}
+    for n in (256, 5, 1):
+        policy.reset(n)
+        start = np.ones(n, dtype=bool)
+        actions[n] = policy.predict(obs[:n], episode_start=start)
+        for _ in range(3):  # a few steps of the policy's own state (observer, history)
+            actions[n] = policy.predict(obs[:n], episode_start=np.zeros(n, dtype=bool))
+    np.testing.assert_array_equal(actions[5], actions[256][:5])
+    np.testing.assert_array_equal(actions[1], actions[256][:1])
