@@ -660,7 +660,11 @@ def test_residual_policy_adds_its_model_action_to_msmc():
     expected = msmc.tension_action(o["position"], force + 10.0 * np.array([0.5, -0.5, 0.0]))
     np.testing.assert_array_equal(policy.predict(obs, deterministic=False), expected)
     assert policy.num_envs == 2 and model.seen[-1][1] is False
-    assert model.seen[-1][0].shape == (2, 28)
+    # the network sees one block of INFERENCE_ROWS rows: the two robots, then the last
+    # one repeated (a robot's action does not depend on what shares its batch)
+    block = model.seen[-1][0]
+    assert block.shape == (R.INFERENCE_ROWS, 28)
+    np.testing.assert_array_equal(block[2:], np.repeat(block[1:2], R.INFERENCE_ROWS - 2, 0))
     np.testing.assert_array_equal(policy.last_feasible, msmc.last_feasible)
     single = R.ResidualPolicy(Constant([0.0, 0.0, 0.0]), P, DT)
     action = single.predict(obs[0])
