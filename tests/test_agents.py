@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -21,6 +22,7 @@ from agents.residual import (
 from agents.training import TrainArgs, load_config, train
 from baselines import make_policy
 from cable_env.bench.evaluation import rollout
+from cable_env.scenarios import get_scenario
 from cable_env.sim.params import PlantParams
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -38,8 +40,10 @@ def test_untrained_residual_is_exactly_msmc(algo):
     zero_last_layer(model)
     residual = ResidualPolicy(model, P, DT, 20.0)
     msmc = make_policy("msmc", params=P, dt=DT)
-    a = rollout(residual, "dryden-moderate", [0, 1])
-    b = rollout(msmc, "dryden-moderate", [0, 1])
+    # 5 s of a turbulent wind: long enough for the observer and the switching to act
+    spec = dataclasses.replace(get_scenario("dryden-moderate"), duration=5.0)
+    a = rollout(residual, spec, [0, 1])
+    b = rollout(msmc, spec, [0, 1])
     for ta, tb in zip(a.traces, b.traces, strict=True):
         np.testing.assert_array_equal(ta.tensions_cmd, tb.tensions_cmd)
         np.testing.assert_array_equal(ta.error, tb.error)
