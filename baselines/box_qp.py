@@ -43,7 +43,8 @@ class _Batch:
     def accept(self, mask: np.ndarray, z: np.ndarray) -> None:
         self.last[mask] = z[mask]
 
-    def rows(self, rows: np.ndarray | None) -> np.ndarray:
+    def _which(self, rows: np.ndarray | None) -> np.ndarray:
+        """The robots ``rows`` names (every robot when None), as indices."""
         return np.arange(self.n) if rows is None else np.asarray(rows, dtype=np.int64)
 
     def guess(self, i: int) -> np.ndarray | None:
@@ -74,7 +75,7 @@ class DaqpBatch(_Batch):
     def solve(self, hess, grad, lo, hi, rows=None):
         import daqp
 
-        rows = self.rows(rows)
+        rows = self._which(rows)
         z = np.full((len(rows), self.size), np.nan)
         solved = np.zeros(len(rows), dtype=bool)
         for j, i in enumerate(rows):
@@ -114,7 +115,7 @@ class ProxqpBatch(_Batch):
         self.ready = np.zeros(n, dtype=bool)
 
     def solve(self, hess, grad, lo, hi, rows=None):
-        rows = self.rows(rows)
+        rows = self._which(rows)
         z = np.full((len(rows), self.size), np.nan)
         solved = np.zeros(len(rows), dtype=bool)
         ok = self._proxqp.QPSolverOutput.PROXQP_SOLVED
@@ -157,7 +158,7 @@ class PiqpBatch(_Batch):
         self.ready = np.zeros(n, dtype=bool)
 
     def solve(self, hess, grad, lo, hi, rows=None):
-        rows = self.rows(rows)
+        rows = self._which(rows)
         z = np.full((len(rows), self.size), np.nan)
         solved = np.zeros(len(rows), dtype=bool)
         for j, i in enumerate(rows):
@@ -204,7 +205,7 @@ class OsqpBatch(_Batch):
 
     def solve(self, hess, grad, lo, hi, rows=None):
         """Solves the whole batch (one problem) and returns the ``rows`` asked for."""
-        rows = self.rows(rows)
+        rows = self._which(rows)
         px = hess.reshape(-1)[self._flat]
         q, l, u = grad.reshape(-1), lo.reshape(-1), hi.reshape(-1)
         if not self.ready:

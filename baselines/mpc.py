@@ -411,7 +411,7 @@ class MPC:
         lin_v = v_ref[:, :h].copy()
         lin_v[:, 0] = v
         # the disturbance over the horizon: d̂ held, or the true wind previewed
-        wind = self._wind_preview(x, n) if self.privileged else self._no_wind(n)
+        wind = self._wind_preview(x, n) if self.privileged else self._terms(n)[3]
         z, solved, free, t_ref, feasible0 = self._qp(
             q, v, tens, q_ref, v_ref, a_ref, pos, lin_v, wind, d_hat, plant
         )
@@ -462,7 +462,7 @@ class MPC:
         work = self._work
         a_mat, b_mat, c, hess, grad, free, z, inside, w_mat, t_ref, feasible0 = work[:11]
         x0, lo_d, hi_d = work[11:]
-        damp, affine, f_ref = self._terms(n)
+        damp, affine, f_ref, _ = self._terms(n)
         _qp_kernel(
             pos, plant.rows, plant.tension_min[:, 0], plant.tension_max[:, 0], self.privileged,
             wind, lin_v, d_hat, plant.drag_gain[:, 0], plant.damping[:, 0], plant.extra_force,
@@ -488,16 +488,15 @@ class MPC:
         return z, solved, free.copy(), t_ref.copy(), feasible0.copy()
 
     def _terms(self, n):
-        """Scratch for the kernel's D_k (N, H, 3, 3), affine term and reference wrench."""
+        """Scratch for the kernel's D_k (N, H, 3, 3), affine term and reference wrench, and
+        the zero wind preview that ``mpc`` passes (its kernel reads d̂ instead)."""
         if self._scratch is None or self._scratch[0].shape[0] != n:
             h = self.horizon
             self._scratch = (
-                np.zeros((n, h, 3, 3)), np.empty((n, h, 3)), np.empty((n, h, 3))
+                np.zeros((n, h, 3, 3)), np.empty((n, h, 3)), np.empty((n, h, 3)),
+                np.zeros((n, h, 3)),
             )  # fmt: skip
         return self._scratch
-
-    def _no_wind(self, n):
-        return np.zeros((n, self.horizon, 3))
 
 
 @njit(cache=True, parallel=True)

@@ -62,6 +62,7 @@ __all__ = [
     "RandomGustScenarios",
     "Scenario",
     "ScenarioError",
+    "episode_steps",
     "get_scenario",
     "load_scenario",
     "read_document",
@@ -75,6 +76,13 @@ __all__ = [
 
 DEFAULT_SCENARIO = "paper"
 SPLITS = ("train", "test")
+
+
+def episode_steps(duration: float, dt: float) -> int:
+    """Episode length in control steps of a scenario (or generator) of ``duration``."""
+    return max(1, round(duration / dt))
+
+
 WORKSPACE_MARGIN = 0.5  # m kept from the frame's sides and floor
 PULLEY_MARGIN = 1.0  # m kept below the pulley plane, where tensions blow up
 # Sizes refused before any work: beyond them an episode is a typo, not an experiment.
@@ -160,7 +168,7 @@ class Scenario:
     @property
     def steps(self) -> int:
         """Episode length in control steps."""
-        return max(1, round(self.duration / self.plant.dt))
+        return episode_steps(self.duration, self.plant.dt)
 
     def _check_sizes(self) -> None:
         """Refuse a control step, substep count or episode length no run could afford."""

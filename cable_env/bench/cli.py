@@ -44,6 +44,7 @@ from cable_env.ladders import (
 )
 from cable_env.scenarios import (
     DEFAULT_SCENARIO,
+    episode_steps,
     resolve_scenario,
     scenario_names,
 )
@@ -321,7 +322,7 @@ def _check_memory(scenarios: Sequence[Any], seeds: Sequence[int], figures: bool)
     if available is None:
         return
     for spec in scenarios:
-        steps = max(1, round(spec.duration / spec.plant.dt))
+        steps = episode_steps(spec.duration, spec.plant.dt)
         need = steps * len(seeds) * TRACE_BYTES_PER_STEP * (2 if figures else 1)
         limit = MEMORY_SHARE * available
         if need > limit:

@@ -33,7 +33,7 @@ from gymnasium.vector import AutoresetMode
 from cable_env.bench.metrics import EpisodeTrace, check_finite, episode_metrics
 from cable_env.bench.records import PolicyResult, ScenarioResult
 from cable_env.identity import scenario_hash
-from cable_env.scenarios import ScenarioLike, resolve_scenario
+from cable_env.scenarios import ScenarioLike, episode_steps, resolve_scenario
 from cable_env.sim import geometry
 from cable_env.simulation import real_actions
 from cable_env.vector_env import CableRobotVectorEnv
@@ -382,7 +382,7 @@ def _env_key(spec: ScenarioLike) -> tuple:
     """What scenarios sharing one env must agree on (the episode length too, so that
     no robot waits for a longer episode and the traces are sized by it)."""
     p = spec.plant
-    return (p.dt, p.substeps, max(1, round(spec.duration / p.dt)))
+    return (p.dt, p.substeps, episode_steps(spec.duration, p.dt))
 
 
 def batches(
