@@ -16,6 +16,8 @@ comparison that chose the default is in ``docs/mpc.md``.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 __all__ = ["SOLVERS", "DaqpBatch", "OsqpBatch", "PiqpBatch", "ProxqpBatch"]
@@ -24,6 +26,24 @@ __all__ = ["SOLVERS", "DaqpBatch", "OsqpBatch", "PiqpBatch", "ProxqpBatch"]
 def _shifted(z: np.ndarray, shift: int) -> np.ndarray:
     """The previous plan moved one stage ahead, its last stage repeated."""
     return np.concatenate([z[..., shift:], z[..., -shift:]], axis=-1)
+
+
+_POOL: tuple[int, ThreadPoolExecutor] | None = None
+
+
+def _pool() -> ThreadPoolExecutor | None:
+    """A thread pool of numba's thread count (None for one thread), shared by the batches."""
+    global _POOL
+    import numba
+
+    threads = numba.get_num_threads()
+    if threads < 2:
+        return None
+    if _POOL is None or _POOL[0] != threads:
+        if _POOL is not None:
+            _POOL[1].shutdown(wait=False)
+        _POOL = threads, ThreadPoolExecutor(threads, thread_name_prefix="daqp")
+    return _POOL[1]
 
 
 class _Batch:
@@ -58,9 +78,10 @@ class DaqpBatch(_Batch):
     bound_tol = 1e-6  # DAQP's default primal tolerance
 
     def __init__(self, n, size, shift, eps, max_iter) -> None:
-        import daqp  # noqa: F401  (fail at construction, not at the first step)
+        import daqp  # fail at construction, not at the first step
 
         super().__init__(n, size, shift, eps, max_iter)
+        self._daqp = daqp
         self.sense = np.zeros((n, size), dtype=np.int32)
         self._a = np.zeros((0, size))
 
@@ -73,14 +94,14 @@ class DaqpBatch(_Batch):
         self.sense[mask] = 0
 
     def solve(self, hess, grad, lo, hi, rows=None):
-        import daqp
-
         rows = self._which(rows)
         z = np.full((len(rows), self.size), np.nan)
         solved = np.zeros(len(rows), dtype=bool)
-        for j, i in enumerate(rows):
+
+        def one(j: int) -> None:
+            i = rows[j]
             sense = _shifted(self.sense[i], self.shift)
-            x, _, flag, info = daqp.solve(
+            x, _, flag, info = self._daqp.solve(
                 hess[i], grad[i], self._a, hi[i], lo[i], sense, iter_limit=self.max_iter
             )
             solved[j] = flag > 0
@@ -91,6 +112,15 @@ class DaqpBatch(_Batch):
                 self.sense[i] = np.where(lam != 0, np.where(lam < 0, 3, 1), 0)
             else:
                 self.sense[i] = 0
+
+        # DAQP releases the GIL while it solves: the robots' problems, independent and
+        # each solved alone, run on the threads numba's kernels use (NUMBA_NUM_THREADS).
+        pool = _pool() if len(rows) >= 2 else None
+        if pool is None:
+            for j in range(len(rows)):
+                one(j)
+        else:
+            list(pool.map(one, range(len(rows))))
         self.last[rows] = z
         return z, solved
 

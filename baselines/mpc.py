@@ -59,7 +59,8 @@ solver (:mod:`baselines.box_qp`; ``solver="daqp"`` by default, the fastest of th
 candidates compared in ``docs/mpc.md``; ``"proxqp"``, ``"piqp"`` and ``"osqp"``, one
 block-diagonal problem over the batch, give the same answer to tolerance), warm-started
 from the previous plan shifted by one stage (DAQP: its active set).
-``unconstrained_steps`` counts, per robot, the steps that needed no solver call. The
+``unconstrained_steps`` counts, per robot, the steps that needed no solver call; a
+robot the evaluator holds (its episode has ended, ``hold``) is skipped. The
 command sent is u₀ clipped to the bounds (the solver meets them to its tolerance; the
 clip makes them exact). ``last_feasible`` says whether u₀ needed clipping beyond that
 tolerance (the evaluator's ``clipped_fraction`` counts it as the controller's own
@@ -72,14 +73,16 @@ the policy after a rollout. ``last_prediction`` is the plan's x₁ (deviations),
 
 **State estimate** (``mpc`` only; ``estimator="kalman"``). Raw noisy samples fed to a
 high-gain MPC become tension chattering, so ``mpc`` uses the Kalman estimate of
-position and velocity of :class:`baselines.estimator.KalmanFilter`, whose input is the
+position and velocity of :class:`baselines.estimator.KalmanFilter`. Its input is the
 tension model's acceleration (W(q̂) T̃ + d̂ − G)/m (nominal mass, measured tensions, the
-observer's d̂) and whose measurement noise is estimated online: with clean sensors the
-estimate is the measurement (every noise-free row keeps its numbers), with noisy ones
-the filter settles to the steady-state gain. The observer reads the same estimate.
-σ_a = 1.25 m/s² (``accel_std``) was chosen on train-split winds with the
-``sensor-noise`` sensor block added (``docs/mpc.md``). ``mpc-oracle`` reads the true
-state: there is nothing to estimate, and it keeps no filter.
+observer's d̂), a random-walk bias of that acceleration is one of its states (it takes
+up the observer's lag behind a gust), and its measurement noise is estimated online:
+with clean sensors the estimate is the measurement (every noise-free row keeps its
+numbers), with noisy ones the filter settles to the steady-state gain. The observer
+reads the same estimate. σ_a = 1 m/s² (``accel_std``) and σ_b = 1 m/s² per √s
+(``bias_std``) were chosen on train-split winds with the ``sensor-noise`` sensor block
+added (``docs/mpc.md``). ``mpc-oracle`` reads the true state: there is nothing to
+estimate, and it keeps no filter.
 
 **Horizon and weights** (the defaults, equal to the tuned preset) come from a small
 coordinate grid on the train split only, run by ``scripts/tune_baselines.py`` with the
@@ -156,6 +159,7 @@ class MPC:
         solver: the QP solver, a name of :data:`baselines.box_qp.SOLVERS`.
         estimator: ``"kalman"`` (the state estimate above) or ``"none"`` (raw samples).
         accel_std: σ_a of the Kalman filter, m/s².
+        bias_std: σ_b of the Kalman filter's acceleration bias, m/s² per √s.
         check_unconstrained: try each QP's unconstrained minimiser first and call the
             solver only where it leaves the box (the same solution; False sends every
             QP to the solver, to time or compare solvers).
@@ -179,7 +183,8 @@ class MPC:
         max_iter: int = 400,
         solver: str = "daqp",
         estimator: str = "kalman",
-        accel_std: float = 1.25,
+        accel_std: float = 1.0,
+        bias_std: float = 1.0,
         check_unconstrained: bool = True,
     ) -> None:
         if disturbance not in ("observer", "true"):
@@ -210,7 +215,7 @@ class MPC:
             raise ValueError(f"MPC estimator must be 'kalman' or 'none', got {estimator!r}")
         # The privileged reference reads the true state: there is nothing to estimate.
         self.kalman = (
-            KalmanFilter(self.dt, accel_std)
+            KalmanFilter(self.dt, accel_std, bias_std)
             if estimator == "kalman" and not self.privileged
             else None
         )
@@ -242,6 +247,7 @@ class MPC:
         # per robot: steps whose unconstrained minimiser met the bounds (no solver call)
         self.unconstrained_steps = np.zeros(0, dtype=np.int64)
         self._fresh = np.zeros(0, dtype=bool)
+        self._held = np.zeros(0, dtype=bool)  # robots the evaluator holds (see hold)
         self._work: tuple | None = None  # the QP's arrays, reused from step to step
         self._refs: tuple | None = None  # privileged: (q_d, q̇_d, q̈_d) per robot and step
         self._scratch: tuple | None = None
@@ -278,9 +284,18 @@ class MPC:
         self.last_feasible = np.ones(n, dtype=bool)
         self.prev_cmd = np.zeros((n, 4))
         self._fresh = np.ones(n, dtype=bool)
+        self._held = np.zeros(n, dtype=bool)
         self.qp, self._built_for = None, None
         # A preview belongs to the episodes it was prepared for (prepare follows reset).
         self.truth, self.trajectories, self.winds, self._refs = None, None, None, None
+
+    def hold(self, ended: np.ndarray) -> None:
+        """The robots whose episode has ended (the evaluator discards their actions): their
+        QPs are skipped until an episode start."""
+        ended = np.asarray(ended, dtype=bool).reshape(-1)
+        if len(ended) != self.num_envs:
+            self.reset(len(ended))
+        self._held = ended.copy()
 
     def _plant(self, n: int) -> PlantArrays:
         if self.privileged:
@@ -332,6 +347,7 @@ class MPC:
         plant = self._plant(n)
         if self.qp is None or self._built_for is not plant:
             self._build(n, plant)
+        self._held &= ~start
         if self.kalman is not None and start.any():
             self.kalman.restart(start)
         if self.privileged:
@@ -463,12 +479,15 @@ class MPC:
         a_mat, b_mat, c, hess, grad, free, z, inside, w_mat, t_ref, feasible0 = work[:11]
         x0, lo_d, hi_d = work[11:]
         damp, affine, f_ref, _ = self._terms(n)
+        # OSQP solves the batch as one problem: every robot's QP, held or not
+        batch_solver = self.solver == "osqp"
+        active = ~self._held if not batch_solver else np.ones(n, dtype=bool)
         _qp_kernel(
             pos, plant.rows, plant.tension_min[:, 0], plant.tension_max[:, 0], self.privileged,
             wind, lin_v, d_hat, plant.drag_gain[:, 0], plant.damping[:, 0], plant.extra_force,
             plant.weight[:, 2], q_ref, v_ref, a_ref, q, v, tens,
             plant.mass[:, 0], self._lag, self.dt, self._q, self._r, self._w_rate[:, 0, 0],
-            self.prev_cmd, self.check_unconstrained,
+            self.prev_cmd, self.check_unconstrained, active, batch_solver,
             damp, affine, f_ref, w_mat, t_ref, feasible0, a_mat, b_mat, c, x0, hess, grad,
             free, lo_d, hi_d, z, inside,
         )  # fmt: skip
@@ -476,13 +495,8 @@ class MPC:
         z = z.copy()
         solved = np.ones(n, dtype=bool)
         self.qp.accept(inside, z)
-        rest = np.flatnonzero(~inside)
+        rest = np.flatnonzero(~inside & active)
         if len(rest):
-            # The kernel fills the lower triangle; the solvers take the whole matrix (OSQP
-            # every robot's: it solves the batch as one problem).
-            whole = np.arange(n) if self.solver == "osqp" else rest
-            part = hess[whole]
-            hess[whole] = np.tril(part) + np.swapaxes(np.tril(part, -1), 1, 2)
             z[rest], solved[rest] = self.qp.solve(hess, grad, lo_d, hi_d, rest)
         self.unconstrained_steps += inside
         return z, solved, free.copy(), t_ref.copy(), feasible0.copy()
@@ -502,7 +516,7 @@ class MPC:
 @njit(cache=True, parallel=True)
 def _qp_kernel(pos, rows, tmin, tmax, privileged, wind, lin_v, d_hat, kd, c_v, f_ext, weight,
                q_ref, v_ref, a_ref, q, v, tens, mass, lag, dt, qdiag, r, w_rate, prev_cmd,
-               try_free, damp, affine, f_ref, w_mat, t_ref, feasible0, a_mat, b_mat, c, x0,
+               try_free, active, mirror_all, damp, affine, f_ref, w_mat, t_ref, feasible0, a_mat, b_mat, c, x0,
                hess, grad, free, lo, hi, z, inside):  # fmt: skip
     """Per robot: the disturbance terms, W and T_ref along the horizon, the stages, the
     condensing, the input weights and the unconstrained minimiser (see ``MPC._qp``).
@@ -514,11 +528,18 @@ def _qp_kernel(pos, rows, tmin, tmax, privileged, wind, lin_v, d_hat, kd, c_v, f
     on u_0 and 2 w_Δ (T_ref,k − T_ref,k−1) on u_k minus the same on u_{k−1} (the rate
     cost of the reference tensions' own steps). Only the lower triangle of ``hess`` is
     written. ``inside`` says whether the minimiser lies in [lo, hi] (and is then the
-    QP's solution, ``z``); False for every robot unless ``try_free``.
+    QP's solution, ``z``); False for every robot unless ``try_free``. The solvers take
+    the whole Hessian: it is mirrored for the robots whose minimiser leaves the box
+    (every robot with ``mirror_all``). A robot not ``active`` (held by the evaluator:
+    its action is discarded) is skipped, with z = 0 and ``inside`` False.
     """
     n, h = pos.shape[0], pos.shape[1]
     size = NU * h
     for i in prange(n):
+        if not active[i]:
+            inside[i] = False
+            z[i, :] = 0.0
+            continue
         p = rows[i]
         m = mass[i]
         work = np.empty(WORK_SIZE)
@@ -593,6 +614,10 @@ def _qp_kernel(pos, rows, tmin, tmax, privileged, wind, lin_v, d_hat, kd, c_v, f
                     ok = False
                     break
         inside[i] = ok
+        if mirror_all or not ok:
+            for j in range(size):
+                for k in range(j):
+                    hess[i, k, j] = hess[i, j, k]
 
 
 @njit(cache=True)

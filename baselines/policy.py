@@ -16,6 +16,9 @@ Every policy is batched over N robots and deterministic when asked:
   each robot's true plant (a tuple of :class:`~cable_env.sim.params.PlantParams`). Only
   privileged references use it (the true plant, the wind preview); the observation-only
   policies do not define it.
+- optionally ``hold(ended)``: called by the evaluator before each ``predict`` with the
+  robots (N,) bool whose episode has ended. Their actions are discarded, so a policy
+  may skip their work until their next episode start (``mpc`` skips their QPs).
 
 Robots are independent: a robot's action depends on its own observations only, since
 the evaluator runs many scenarios in one batch (and feeds a robot whose episode has

@@ -303,3 +303,37 @@ def test_a_failing_batch_names_its_scenarios_and_the_policy(monkeypatch):
     monkeypatch.setattr(running, "evaluate", metric)
     with pytest.raises(ValueError, match=r"^scenario 'eog' \(pd\) seed 0: metric rmse_m is nan$"):
         running.evaluate_policy("pd", specs, [0], make_policy, None, "tuned")
+
+
+def test_mpc_skips_every_qp_of_a_held_robot_and_scores_the_same(write_toml, monkeypatch):
+    from baselines.box_qp import DaqpBatch
+
+    storm = resolve_scenario(str(write_toml(STORM)))
+    specs = [*short(["paper"], 1.0), storm]
+    seeds = [0, 1]
+    solved_rows = []
+    solve = DaqpBatch.solve
+
+    def counting(self, hess, grad, lo, hi, rows=None):
+        solved_rows.extend(np.asarray(rows).tolist())
+        return solve(self, hess, grad, lo, hi, rows)
+
+    monkeypatch.setattr(DaqpBatch, "solve", counting)
+    work = {}
+    for held in (True, False):
+        policy = build("mpc", specs[0])
+        if not held:
+            policy.hold = None  # the evaluator then does not tell it
+        solved_rows.clear()
+        runs = _rollout_many(policy, specs, seeds, False, [None] * len(specs))
+        steps = np.concatenate([r.steps for r in runs])
+        qps = policy.unconstrained_steps + np.bincount(solved_rows, minlength=len(steps))
+        work[held] = runs, steps, qps
+    (skipping, steps, qps), (full, _, qps_all) = work[True], work[False]
+    assert (steps[2:] < steps[:2]).all()  # the storm's robots failed, the others ran on
+    np.testing.assert_array_equal(qps, steps)  # one QP per step lived, none while held
+    np.testing.assert_array_equal(qps_all, np.full(4, steps.max()))
+    for a, b in zip(skipping, full, strict=True):
+        assert a.metrics == b.metrics
+        for x, y in zip(a.traces, b.traces, strict=True):
+            np.testing.assert_array_equal(x.tensions_cmd, y.tensions_cmd)

@@ -333,7 +333,7 @@ def test_mpc_solvers_give_the_same_closed_loop(check):
             if importlib.util.find_spec({"proxqp": "proxsuite"}.get(solver, solver)) is None:
                 continue  # an optional candidate that is not installed
             policy = make_policy(
-                "mpc", params=spec.nominal, dt=DT, solver=solver, eps=1e-8,
+                "mpc", params=spec.nominal, dt=DT, solver=solver, eps=1e-9,
                 check_unconstrained=check,
             )  # fmt: skip
             errors[solver] = rollout(policy, spec, [0]).traces[0].error

@@ -238,7 +238,9 @@ def _run_episodes(
     observation (and info) it was given while alive, never an episode start, and the
     env gets its last action applied while alive: what the policy makes of a diverged
     robot's non-finite state cannot reach the policy or break the batch, and the other
-    robots, which the policy treats independently, see nothing of it.
+    robots, which the policy treats independently, see nothing of it. A policy with a
+    ``hold(ended)`` method is told before each step which robots are held, so it can
+    skip their work (their actions are discarded).
     """
     n = envs.num_envs
     max_steps = max(s.steps for s in envs.scenarios)
@@ -265,9 +267,13 @@ def _run_episodes(
     privileged = bool(getattr(policy, "privileged", False))
     fed_obs, fed_info = obs, info
     sent = np.zeros((n, envs.single_action_space.shape[0]))
+    hold = getattr(policy, "hold", None)
+    hold = hold if callable(hold) else None
     for k in range(max_steps):
         ended = ~alive
         fed_obs = _held(obs, fed_obs, ended)
+        if hold is not None:
+            hold(ended)
         if privileged:
             fed_info = {key: _held(v, fed_info[key], ended) for key, v in info.items()}
         action = policy.predict(

@@ -454,6 +454,12 @@ class UserPolicy:
                 f"user policy {self.name!r}: prepare()", prepare, scenario, seeds, plants=plants
             )
 
+    def hold(self, ended: np.ndarray) -> None:
+        """The robots whose episode has ended, for a policy that skips their work."""
+        hold = getattr(self.inner, "hold", None)
+        if callable(hold):
+            _guarded(f"user policy {self.name!r}: hold()", hold, ended)
+
     def predict(
         self,
         obs: np.ndarray,
