@@ -516,8 +516,8 @@ class MPC:
 @njit(cache=True, parallel=True)
 def _qp_kernel(pos, rows, tmin, tmax, privileged, wind, lin_v, d_hat, kd, c_v, f_ext, weight,
                q_ref, v_ref, a_ref, q, v, tens, mass, lag, dt, qdiag, r, w_rate, prev_cmd,
-               try_free, active, mirror_all, damp, affine, f_ref, w_mat, t_ref, feasible0, a_mat, b_mat, c, x0,
-               hess, grad, free, lo, hi, z, inside):  # fmt: skip
+               try_free, active, mirror_all, damp, affine, f_ref, w_mat, t_ref, feasible0,
+               a_mat, b_mat, c, x0, hess, grad, free, lo, hi, z, inside):  # fmt: skip
     """Per robot: the disturbance terms, W and T_ref along the horizon, the stages, the
     condensing, the input weights and the unconstrained minimiser (see ``MPC._qp``).
 

@@ -48,7 +48,7 @@ def test_filter_equals_the_textbook_equations_and_the_dare_gain():
         kf.predict(accels[k])
     est = np.array(est)[:, 0]  # (steps, 3, 3)
     for axis in range(3):
-        ref, gain, (f, g, q, h, rm) = textbook_kf(
+        ref, gain, (f, _, q, h, rm) = textbook_kf(
             ys[:, 0, axis], accels[:, 0, axis], r, sigma, sigma_b
         )
         np.testing.assert_allclose(est[:, axis], ref, rtol=1e-9, atol=1e-12)
