@@ -352,7 +352,8 @@ class MPC:
             self.kalman.restart(start)
         if self.privileged:
             x = read_info(self.name, info, n)
-            q, v, tens = x["q"], x["qd"], x["tensions"]
+            # C arrays, as the estimate's: one compiled kernel serves both rows
+            q, v, tens = (np.ascontiguousarray(x[k]) for k in ("q", "qd", "tensions"))
         elif self.kalman is not None:
             q, v = self.kalman.correct(o["position"], o["velocity"])
             tens = o["tensions"]
@@ -402,7 +403,8 @@ class MPC:
             return tuple(np.stack([r[j] for r in refs]) for j in range(3))
         qd0 = (o["error"] + o["position"])[:, None]
         vd0, ad0 = o["ref_velocity"][:, None], o["ref_acceleration"][:, None]
-        acc = np.broadcast_to(ad0, (n, h + 1, 3))
+        # a C array, as the privileged reference's: one compiled kernel serves both rows
+        acc = np.ascontiguousarray(np.broadcast_to(ad0, (n, h + 1, 3)))
         return qd0 + vd0 * s + 0.5 * ad0 * s * s, vd0 + ad0 * s, acc
 
     def _wind_preview(self, x, n):

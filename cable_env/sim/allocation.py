@@ -240,8 +240,9 @@ def distribute_tensions(
     if q.shape[-1] != 3 or force.shape[-1] != 3:
         raise ValueError(f"q and force must have 3 columns, got {q.shape} and {force.shape}")
     n = max(len(q), len(force))
-    q = np.ascontiguousarray(np.broadcast_to(q, (n, 3)))
-    force = np.ascontiguousarray(np.broadcast_to(force, (n, 3)))
+    # C and writable, whatever the caller's layout: one compiled kernel for every caller
+    q = np.require(np.broadcast_to(q, (n, 3)), requirements=("C", "W"))
+    force = np.require(np.broadcast_to(force, (n, 3)), requirements=("C", "W"))
     if not (np.isfinite(q).all() and np.isfinite(force).all()):
         raise ValueError("distribute_tensions: q and force must be finite")
     tmin = params.tension_min if tension_min is None else float(tension_min)
