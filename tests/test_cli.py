@@ -13,6 +13,8 @@ from pathlib import Path
 import pytest
 from clitools import evaluate_in_process, one_error_line
 
+import cable_env
+
 ROOT = Path(__file__).resolve().parent.parent
 EVALUATE = ROOT / "evaluate.py"
 
@@ -100,9 +102,18 @@ def test_scenario_file_and_plots(tmp_path, monkeypatch, capsys):
 
 def test_leaderboard_writes_three_files(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    status, _, err = evaluate_in_process(
-        capsys, "--leaderboard", "--scenario", "paper", "--seeds", "0", "--out", "lb"
+    # the paper's scenario cut to its first 5 s (the gust starts at 4 s): every policy
+    # runs, and the suite does not pay for 20 s of mpc
+    paper = (Path(cable_env.__file__).parent / "scenario_files" / "paper.toml").read_text()
+    short = paper.replace('name = "paper"', 'name = "paper-5s"').replace(
+        "duration = 20.0", "duration = 5.0"
     )
+    assert short.count("5s") == 1 and "duration = 5.0" in short
+    (tmp_path / "paper-5s.toml").write_text(short)
+    status, _, err = evaluate_in_process(
+        capsys, "--leaderboard", "--scenario-file", "paper-5s.toml", "--seeds", "0",
+        "--out", "lb",
+    )  # fmt: skip
     assert status == 0, err
     status, subset, err = evaluate_in_process(
         capsys, "--leaderboard", "--scenario", "eog", "--seeds", "0", "--policies", "pd", "smc",
@@ -116,7 +127,7 @@ def test_leaderboard_writes_three_files(tmp_path, monkeypatch, capsys):
     md = (tmp_path / "lb" / "leaderboard.md").read_text()
     csv = (tmp_path / "lb" / "leaderboard.csv").read_text().splitlines()
     doc = json.loads((tmp_path / "lb" / "leaderboard.json").read_text())
-    assert doc["scenarios"]["paper"]["track"] == "tracking"
+    assert doc["scenarios"]["paper-5s"]["track"] == "tracking"
     tracking = doc["ranking"]["tracking"]
     assert set(tracking) >= {"msmc", "smc", "pd", "pid", "ctc", "oracle"}
     ratios = [doc["policies"][p]["tracks"]["tracking"]["rmse_ratio_gmean"] for p in tracking]
