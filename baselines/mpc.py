@@ -293,9 +293,8 @@ class MPC:
         """The robots whose episode has ended (the evaluator discards their actions): their
         QPs are skipped until an episode start."""
         ended = np.asarray(ended, dtype=bool).reshape(-1)
-        if len(ended) != self.num_envs:
-            self.reset(len(ended))
-        self._held = ended.copy()
+        if len(ended) == self.num_envs:  # another batch size: predict resets the batch
+            self._held = ended.copy()
 
     def _plant(self, n: int) -> PlantArrays:
         if self.privileged:
