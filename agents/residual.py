@@ -11,14 +11,12 @@ Training and evaluation run the same :class:`~agents.residual_env.ResidualCore`.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from gymnasium.vector import AutoresetMode
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from agents.model_files import (
     archive_sizes,
@@ -36,6 +34,7 @@ from agents.residual_env import (
     ResidualConfig,
     ResidualCore,
 )
+from agents.sb3_env import NativeVecEnv
 from cable_env.sim.params import PlantParams
 from cable_env.task.reward import TaskParams
 
@@ -47,6 +46,7 @@ __all__ = [
     "ResidualPolicy",
     "ResidualVecEnv",
     "load_residual_policy",
+    "predict_in_blocks",
     "saved_residual_config",
     "zero_last_layer",
 ]
@@ -73,16 +73,12 @@ def _residual_config_of(saved: Any, scale: float | None = None) -> ResidualConfi
     return ResidualConfig.from_mapping(values, LEGACY_CONFIG)
 
 
-class ResidualVecEnv(VecEnv):
-    """Stable-Baselines3 vector env of ``CableRobotResidual-v0`` (a thin adapter).
+class ResidualVecEnv(NativeVecEnv):
+    """Stable-Baselines3 vector env of ``CableRobotResidual-v0`` (:class:`NativeVecEnv`).
 
     ``config`` (a :class:`ResidualConfig`, or a mapping over the plain
     :data:`~agents.residual_env.LEGACY_CONFIG`) sets the task; ``residual_scale`` is its
     scale unless the mapping has one.
-
-    Robots reset in the same step as their episode ends (SB3's convention); the last
-    observation of an episode is in ``infos[i]["terminal_observation"]`` and truncation
-    at the scenario's end is flagged by ``infos[i]["TimeLimit.truncated"]``.
     """
 
     def __init__(
@@ -99,59 +95,15 @@ class ResidualVecEnv(VecEnv):
             cfg = ResidualConfig.from_mapping(
                 {"scale": residual_scale, **dict(config or {})}, LEGACY_CONFIG
             )
-        self.venv = CableRobotResidualVectorEnv(
-            num_envs, scenario, cfg, task, autoreset_mode=AutoresetMode.SAME_STEP
-        )
-        self.render_mode = None
-        self.env_time = 0.0  # seconds in step_wait: simulation, MSMC and allocation
-        self._actions = np.zeros((num_envs, 3))
         super().__init__(
-            num_envs, self.venv.single_observation_space, self.venv.single_action_space
+            CableRobotResidualVectorEnv(
+                num_envs, scenario, cfg, task, autoreset_mode=AutoresetMode.SAME_STEP
+            )
         )
 
     @property
     def core(self) -> ResidualCore:
         return self.venv.core
-
-    def reset(self) -> np.ndarray:
-        seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
-        obs, _ = self.venv.reset(seed=seeds)
-        self._reset_seeds()
-        return obs
-
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions)
-
-    def step_wait(self):
-        t0 = time.perf_counter()
-        obs, rewards, terminated, truncated, info = self.venv.step(self._actions)
-        done = terminated | truncated
-        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        for i in np.flatnonzero(done):
-            infos[i]["terminal_observation"] = info["final_obs"][i]
-            infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
-        self.env_time += time.perf_counter() - t0
-        return obs, rewards.astype(np.float32), done, infos
-
-    def close(self) -> None:
-        self.venv.close()
-
-    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        return [getattr(self, attr_name)] * len(self._indices(indices))
-
-    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
-        raise AttributeError(f"ResidualVecEnv has no per-env method {method_name!r}")
-
-    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
-        return [False] * len(self._indices(indices))
-
-    def _indices(self, indices) -> list[int]:
-        if indices is None:
-            return list(range(self.num_envs))
-        return [indices] if isinstance(indices, int) else list(indices)
 
 
 def zero_last_layer(model: Any, log_std: float = -1.5) -> None:
@@ -186,6 +138,17 @@ INFERENCE_ROWS = 8
 rows (the last one padded), so a robot's action does not depend on how many robots share
 its batch: torch's matrix kernels round differently at different batch sizes, and the
 evaluator batches scenarios together."""
+
+
+def predict_in_blocks(model: Any, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+    """``model.predict`` of the rows of ``obs`` (N, k), in blocks of :data:`INFERENCE_ROWS`."""
+    n, rows = len(obs), INFERENCE_ROWS
+    padded = np.concatenate([obs, np.repeat(obs[-1:], -n % rows, axis=0)])
+    blocks = [
+        model.predict(padded[i : i + rows], deterministic=deterministic)[0]
+        for i in range(0, len(padded), rows)
+    ]
+    return np.concatenate(blocks)[:n]
 
 
 class ResidualPolicy:
@@ -232,14 +195,7 @@ class ResidualPolicy:
         if len(batch) != self.num_envs:
             self.reset(len(batch))
         aug = self.core.observe(batch, episode_start)
-        n, rows = len(aug), INFERENCE_ROWS
-        padded = np.concatenate([aug, np.repeat(aug[-1:], -n % rows, axis=0)])
-        blocks = [
-            self.model.predict(padded[i : i + rows], deterministic=deterministic)[0]
-            for i in range(0, len(padded), rows)
-        ]
-        residual = np.concatenate(blocks)[:n]
-        action = self.core.act(residual)
+        action = self.core.act(predict_in_blocks(self.model, aug, deterministic))
         return action[0] if single else action
 
 
