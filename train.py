@@ -1,7 +1,13 @@
-"""Train a residual RL agent on top of MSMC (Stable-Baselines3 SAC, TD3 or PPO).
+"""Train an RL agent (Stable-Baselines3 SAC, TD3 or PPO): a residual on MSMC, or from scratch.
 
+python train.py --algo ppo --timesteps 2000000 --seed 0 --out runs/ppo
 python train.py --algo sac --timesteps 300000 --seed 0 --out runs/sac
 python train.py --algo sac --timesteps 500000 --seed 0 --out runs/sac --resume
+python train.py --agent scratch --algo ppo --timesteps 10000000 --seed 0 --out runs/scratch_ppo
+
+--agent residual (default) trains a force residual on a base law in CableRobotResidual-v0;
+--agent scratch trains the plain policy on CableRobot-v0 itself (its observation in, its
+tension action out), for the rows that show what the residual structure buys.
 """
 
 from __future__ import annotations
@@ -25,16 +31,27 @@ def _interrupted_message(out: Path) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     try:  # importing the simulator takes seconds: a Ctrl-C there is no traceback either
+        from agents.kinds import AGENTS
         from cable_env.bench.commandline import OneLineParser, error_message
     except KeyboardInterrupt:
         print(NOTHING_WRITTEN, file=sys.stderr)
         return 130
     p = OneLineParser(description=__doc__.splitlines()[0])
+    p.add_argument(
+        "--agent",
+        choices=AGENTS,
+        default=AGENTS[0],
+        help="residual: a force residual on a base law (CableRobotResidual-v0); "
+        "scratch: the policy alone on CableRobot-v0",
+    )
     p.add_argument("--algo", required=True, help="sac, td3 or ppo")
     p.add_argument("--timesteps", type=int, required=True, help="total environment steps")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="run folder")
-    p.add_argument("--config", help="hyperparameter YAML (default: agents/configs)")
+    p.add_argument(
+        "--config",
+        help="hyperparameter YAML (default: agents/configs/ALGO.yaml, scratch_ALGO.yaml)",
+    )
     p.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
     p.add_argument(
         "--overwrite",
@@ -68,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.config,
                 not args.no_progress,
                 args.overwrite,
+                args.agent,
             )
         )
     except TrainingInterrupted as exc:

@@ -1,4 +1,13 @@
-"""Training of residual agents with Stable-Baselines3 (``docs/design.md`` §10–11).
+"""Training of residual and from-scratch agents with Stable-Baselines3 (``docs/design.md``
+§10–11).
+
+``TrainArgs.agent`` (``train.py --agent``) picks the task: ``residual`` (default), a force
+residual on a base law in ``CableRobotResidual-v0`` (:mod:`agents.residual_env`), or
+``scratch``, the plain SB3 policy on ``CableRobot-v0`` itself (:mod:`agents.scratch`).
+Both run through the same machinery below: config checks, the run folder, validation
+and model selection, checkpoints and ``--resume``; only the env, the evaluation policy
+and the residual's start at zero differ. Every model saved carries what it is and the
+exact commands that trained it (:mod:`agents.kinds`).
 
 A run folder holds everything needed to trust and repeat it::
 
@@ -44,6 +53,7 @@ import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 
 from agents import runs
+from agents.kinds import AGENTS, ENV_IDS, INFO_KEY
 from agents.model_files import first_line
 from agents.residual import (
     ALGORITHMS,
@@ -54,6 +64,7 @@ from agents.residual import (
     zero_last_layer,
 )
 from agents.residual_env import LEGACY_CONFIG, ResidualConfig, make_base
+from agents.sb3_env import NativeVecEnv
 from agents.sb3_settings import sb3_kwargs
 from agents.smoothness import CapsConfig, install_caps
 from cable_env.bench.evaluation import rollout
@@ -81,6 +92,8 @@ __all__ = [
 # Keys of a config file that are ours; everything under "hyperparameters" goes to SB3.
 CONFIG_KEYS = {
     "algo",
+    "agent",
+    "start_at_hover",
     "n_envs",
     "residual_scale",
     "residual",
@@ -98,6 +111,10 @@ CONFIG_KEYS = {
     "torch_threads",
 }
 CONFIG_LIMIT = 2**20  # bytes of a config file: they are about 2 kB
+# Settings of the residual task alone: a from-scratch config that sets one is refused,
+# and the other way round.
+RESIDUAL_ONLY = ("residual_scale", "residual")
+SCRATCH_ONLY = ("start_at_hover",)
 
 
 @dataclass
@@ -112,36 +129,58 @@ class TrainArgs:
     config: Path | None = None  # YAML file; default agents/configs/<algo>.yaml
     progress: bool = True
     overwrite: bool = False  # a fresh run may delete another run's files in ``out``
+    agent: str = "residual"  # residual (on a base law) | scratch (CableRobot-v0 itself)
 
 
-def load_config(algo: str, path: Path | None = None) -> dict[str, Any]:
+def default_config_name(algo: str, agent: str = "residual") -> str:
+    """The shipped config of ``agent`` and ``algo``: ``agents/configs/[scratch_]<algo>.yaml``."""
+    return f"{algo}.yaml" if agent == "residual" else f"{agent}_{algo}.yaml"
+
+
+def check_agent(agent: str) -> str:
+    """``agent`` if it is a kind of agent ``train.py`` trains."""
+    if agent not in AGENTS:
+        raise ValueError(f"unknown agent {agent!r}; use one of {', '.join(AGENTS)}")
+    return agent
+
+
+def load_config(algo: str, path: Path | None = None, agent: str = "residual") -> dict[str, Any]:
     """Read and check a hyperparameter file (safe YAML loader, unknown keys are errors).
 
-    The file is read with a size cap; an empty path, a folder, a FIFO or a device is
-    refused (:func:`cable_env.inputs.read_text`).
+    ``path`` None reads the shipped config of ``agent`` and ``algo``
+    (:func:`default_config_name`). The file is read with a size cap; an empty path, a
+    folder, a FIFO or a device is refused (:func:`cable_env.inputs.read_text`).
     """
     if algo not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algo!r}; use one of {', '.join(ALGORITHMS)}")
+    check_agent(agent)
     if path is None:
-        text = (resources.files("agents") / "configs" / f"{algo}.yaml").read_text("utf-8")
-        return parse_config(text, algo, f"agents/configs/{algo}.yaml")
-    return parse_config(read_text(path, "config file", CONFIG_LIMIT), algo, str(path))
+        name = default_config_name(algo, agent)
+        shipped = resources.files("agents") / "configs" / name
+        if not shipped.is_file():
+            raise ValueError(
+                f"no shipped config for a {agent} {algo} agent (agents/configs/{name}); "
+                "give one with --config"
+            )
+        return parse_config(shipped.read_text("utf-8"), algo, f"agents/configs/{name}", agent)
+    return parse_config(read_text(path, "config file", CONFIG_LIMIT), algo, str(path), agent)
 
 
-def parse_config(text: str, algo: str, where: str) -> dict[str, Any]:
+def parse_config(text: str, algo: str, where: str, agent: str | None = None) -> dict[str, Any]:
     """The checked settings of a config's YAML ``text``; errors name ``where``."""
     try:
         cfg = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise ValueError(f"{where}: invalid YAML ({str(exc).splitlines()[0]})") from None
-    return check_fields(cfg, algo, where)
+    return check_fields(cfg, algo, where, agent)
 
 
-def check_fields(cfg: Any, algo: str, where: str) -> dict[str, Any]:
+def check_fields(cfg: Any, algo: str, where: str, agent: str | None = None) -> dict[str, Any]:
     """``cfg`` if it is a config mapping of known fields, each block of which checks.
 
-    (The SB3 arguments and sizes are checked with the defaults filled in, by
-    :func:`checked_run_config`.)
+    ``agent`` (``train.py --agent``) must be the config's own ``agent`` (default
+    ``residual``) when given. (The SB3 arguments and sizes are checked with the defaults
+    filled in, by :func:`checked_run_config`.)
     """
     if not isinstance(cfg, dict):
         raise ValueError(f"{where}: expected a mapping of settings")
@@ -151,8 +190,21 @@ def check_fields(cfg: Any, algo: str, where: str) -> dict[str, Any]:
     if cfg.get("algo", algo) != algo:
         raise ValueError(f"{where}: written for {cfg['algo']!r}, not {algo!r}")
     cfg["algo"] = algo
+    own = cfg.get("agent", "residual")
+    if own not in AGENTS:
+        raise ValueError(f"{where}: agent must be one of {', '.join(AGENTS)}, got {own!r}")
+    if agent is not None and own != agent:
+        raise ValueError(f"{where}: written for a {own} agent, not a {agent} one (--agent)")
+    cfg["agent"] = own
     task_params(cfg, where)
-    residual_config(cfg, where)
+    other = SCRATCH_ONLY if own == "residual" else RESIDUAL_ONLY
+    given = [k for k in other if k in cfg]
+    if given:
+        raise ValueError(f"{where}: {', '.join(given)} is not a setting of a {own} agent")
+    if own == "residual":
+        residual_config(cfg, where)
+    elif not isinstance(cfg.get("start_at_hover", False), bool):
+        raise ValueError(f"{where}: start_at_hover must be true or false")
     try:
         CapsConfig.from_mapping(cfg.get("caps"))
     except (TypeError, ValueError) as exc:
@@ -234,6 +286,15 @@ def msmc_reference(cfg: dict[str, Any], params: PlantParams, dt: float) -> np.nd
     return _episode_metrics(make_policy("msmc", params=params, dt=dt), cfg)
 
 
+def evaluation_policy(model: Any, cfg: dict[str, Any], params: PlantParams, dt: float) -> Any:
+    """The policy of ``model`` as the evaluator scores it (residual or from scratch)."""
+    if cfg.get("agent", "residual") == "residual":
+        return ResidualPolicy(model, params, dt, config=residual_config(cfg))
+    from agents.scratch import ScratchPolicy
+
+    return ScratchPolicy(model, cfg["algo"])
+
+
 def validate(
     model: Any,
     cfg: dict[str, Any],
@@ -250,8 +311,7 @@ def validate(
     """
     if reference is None:
         reference = msmc_reference(cfg, params, dt)
-    policy = ResidualPolicy(model, params, dt, config=residual_config(cfg))
-    mine = _episode_metrics(policy, cfg)
+    mine = _episode_metrics(evaluation_policy(model, cfg, params, dt), cfg)
     ratios = np.exp(np.mean(np.log(np.maximum(mine, 1e-12) / np.maximum(reference, 1e-12)), 0))
     budget = float(cfg.get("selection_tv_ratio", 1.1))
     score = ratios[0] * max(1.0, ratios[1] / budget) ** 2
@@ -264,29 +324,46 @@ def validate(
 
 
 def _with_defaults(cfg: dict[str, Any]) -> dict[str, Any]:
+    cfg.setdefault("agent", "residual")
     cfg.setdefault("n_envs", 16)
-    cfg.setdefault("residual_scale", RESIDUAL_SCALE)
+    if cfg["agent"] == "residual":
+        cfg.setdefault("residual_scale", RESIDUAL_SCALE)
+        cfg.setdefault("initial_log_std", -1.5)
     cfg.setdefault("eval_freq", 50_000)
     cfg.setdefault("eval_seeds", [10_000, 10_001])
     cfg.setdefault("checkpoint_freq", 100_000)
     cfg.setdefault("torch_threads", 2)
-    cfg.setdefault("initial_log_std", -1.5)
     return cfg
 
 
-def checked_run_config(cfg: Any, algo: str, where: str) -> dict[str, Any]:
+def space_sizes(cfg: dict[str, Any], where: str = "config") -> tuple[int, int]:
+    """Observation and action sizes of the config's task."""
+    if cfg.get("agent", "residual") == "residual":
+        return int(residual_config(cfg, where).observation_space().shape[0]), 3
+    from agents.scratch import scratch_spaces
+
+    obs, act = scratch_spaces()
+    return int(obs.shape[0]), int(act.shape[0])
+
+
+def checked_run_config(cfg: Any, algo: str, where: str, agent: str | None = None) -> dict[str, Any]:
     """A config mapping as a run uses it: with its defaults, every setting checked against
     SB3 and the memory available (what ``train.py`` checks before touching a folder)."""
-    cfg = _with_defaults(check_fields(cfg, algo, where))
-    obs_size = int(residual_config(cfg, where).observation_space().shape[0])
-    runs.check_settings(cfg, algo, algorithm_class(algo), obs_size, 3, where)
+    cfg = _with_defaults(check_fields(cfg, algo, where, agent))
+    obs_size, act_size = space_sizes(cfg, where)
+    runs.check_settings(cfg, algo, algorithm_class(algo), obs_size, act_size, where)
     return cfg
 
 
 def _checked_config(args: TrainArgs) -> dict[str, Any]:
     """The config of a fresh run with its defaults, every setting checked (no file written)."""
-    where = str(args.config) if args.config else f"agents/configs/{args.algo}.yaml"
-    return checked_run_config(load_config(args.algo, args.config), args.algo, where)
+    where = (
+        str(args.config)
+        if args.config
+        else f"agents/configs/{default_config_name(args.algo, args.agent)}"
+    )
+    cfg = load_config(args.algo, args.config, args.agent)
+    return checked_run_config(cfg, args.algo, where, args.agent)
 
 
 def _saved_config(args: TrainArgs, out: Path) -> dict[str, Any]:
@@ -301,7 +378,13 @@ def _saved_config(args: TrainArgs, out: Path) -> dict[str, Any]:
         raise ValueError(f"--resume: {path} is not a run config")
     if raw["algo"] != args.algo:
         raise ValueError(f"--resume: {out} was trained with {raw['algo']}, not {args.algo}")
-    return checked_run_config(parse_config(text, args.algo, str(path)), args.algo, str(path))
+    if raw.get("agent", "residual") != args.agent:
+        raise ValueError(
+            f"--resume: {out} trains a {raw.get('agent', 'residual')} agent, not a "
+            f"{args.agent} one (--agent)"
+        )
+    cfg = parse_config(text, args.algo, str(path), args.agent)
+    return checked_run_config(cfg, args.algo, str(path), args.agent)
 
 
 def _resume_plan(args: TrainArgs, out: Path) -> tuple[dict[str, Any], list[tuple[Path, int]]]:
@@ -319,7 +402,7 @@ def _resume_plan(args: TrainArgs, out: Path) -> tuple[dict[str, Any], list[tuple
             f"--resume: {out} was started with --seed {recorded['seed']}, not {args.seed}"
         )
     if args.config is not None:
-        given = _with_defaults(load_config(args.algo, args.config))
+        given = _with_defaults(load_config(args.algo, args.config, args.agent))
         changed = sorted(k for k in set(given) | set(cfg) if given.get(k) != cfg.get(k))
         if changed:
             raise ValueError(
@@ -358,6 +441,7 @@ def train(args: TrainArgs) -> Path:
     """
     if args.timesteps <= 0:
         raise ValueError(f"--timesteps must be positive, got {args.timesteps}")
+    check_agent(args.agent)
     out = Path(args.out)
     if args.resume:
         if not (out / "config.yaml").is_file():
@@ -564,7 +648,7 @@ def _train(
 
 
 def _finish(
-    model: Any, env: ResidualVecEnv, validation: ValidationCallback, out: Path, wall: float
+    model: Any, env: NativeVecEnv, validation: ValidationCallback, out: Path, wall: float
 ) -> None:
     """The last checkpoint, model.zip, the best model if none was validated, profile.json."""
     runs.save_checkpoint(model, out / "checkpoints", model.num_timesteps)
@@ -586,7 +670,7 @@ def _record_run(args: TrainArgs, cfg: dict[str, Any], out: Path) -> None:
     if not args.resume:
         out.mkdir(parents=True, exist_ok=True)
         write_atomic(out / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
-    command = " ".join(shlex.quote(a) for a in [os.path.basename(sys.executable), *sys.argv])
+    command = _command()
     run_args = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
     log_name = "args.json" if not args.resume else f"args_resume_{int(time.time())}.json"
     write_atomic(out / log_name, json.dumps({**run_args, "git_sha": git_sha()}, indent=2) + "\n")
@@ -594,24 +678,39 @@ def _record_run(args: TrainArgs, cfg: dict[str, Any], out: Path) -> None:
     write_atomic(out / "command.txt", previous + command + "\n")  # one line per (re)start
 
 
-def _training_env(cfg: dict[str, Any], seed: int) -> ResidualVecEnv:
-    """The seeded SB3 vector env of the config's residual task and scenario pool."""
+def _command() -> str:
+    """This process's command line, as ``command.txt`` and the model's record keep it."""
+    return " ".join(shlex.quote(a) for a in [os.path.basename(sys.executable), *sys.argv])
+
+
+def _training_env(cfg: dict[str, Any], seed: int) -> NativeVecEnv:
+    """The seeded SB3 vector env of the config's task (residual or from scratch) and
+    scenario pool."""
     from stable_baselines3.common.utils import set_random_seed
 
     set_random_seed(seed)
     task = task_params(cfg)
-    shaping = residual_config(cfg)
-    env = ResidualVecEnv(int(cfg["n_envs"]), train_scenarios(cfg), shaping.scale, task, shaping)
+    n_envs, pool = int(cfg["n_envs"]), train_scenarios(cfg)
+    if cfg["agent"] == "residual":
+        shaping = residual_config(cfg)
+        env: NativeVecEnv = ResidualVecEnv(n_envs, pool, shaping.scale, task, shaping)
+    else:
+        from agents.scratch import ScratchVecEnv
+
+        env = ScratchVecEnv(n_envs, pool, task)
     env.seed(seed)
     return env
 
 
 def _model(
-    args: TrainArgs, cfg: dict[str, Any], env: ResidualVecEnv, candidates: list[tuple[Path, int]]
+    args: TrainArgs, cfg: dict[str, Any], env: NativeVecEnv, candidates: list[tuple[Path, int]]
 ) -> Any:
-    """The newest loadable checkpoint (``--resume``) or a fresh model that starts as MSMC.
+    """The newest loadable checkpoint (``--resume``) or a fresh model; a fresh residual
+    starts as its base law.
 
-    A fresh model carries its residual task as ``model.residual_config`` (saved with it).
+    Every model carries its :data:`~agents.kinds.INFO_KEY` record (what it is, the
+    commands that trained it; a resumed run adds its command), and a residual its task as
+    ``model.residual_config`` (both saved with it).
     """
     from stable_baselines3.common.vec_env import VecMonitor
 
@@ -621,15 +720,27 @@ def _model(
         model, _, _ = runs.load_checkpoint(
             cls, candidates, kwargs, venv, device="cpu", tensorboard_log=tb
         )
+        info = dict(getattr(model, INFO_KEY, None) or _agent_info(args, cfg, []))
+        info["commands"] = [*info.get("commands", []), _command()]
+        setattr(model, INFO_KEY, info)
         return model
     try:
         model = cls("MlpPolicy", venv, seed=args.seed, device="cpu", verbose=0,
                     tensorboard_log=tb, **kwargs)  # fmt: skip
     except (TypeError, ValueError, AssertionError) as exc:  # what the checks cannot foresee
-        where = args.config or f"agents/configs/{args.algo}.yaml"
+        where = args.config or f"agents/configs/{default_config_name(args.algo, args.agent)}"
         raise ValueError(
             f"{where}: stable_baselines3.{cls.__name__} refused the settings ({first_line(exc)})"
         ) from None
+    setattr(model, INFO_KEY, _agent_info(args, cfg, [_command()]))
+    if cfg["agent"] != "residual":
+        from agents.scratch import hover_action, set_log_std, start_at_hover
+
+        if cfg.get("start_at_hover"):
+            start_at_hover(model, hover_action(env.venv.nominal_params))
+        if "initial_log_std" in cfg:
+            set_log_std(model, float(cfg["initial_log_std"]))
+        return model
     zero_last_layer(model, cfg["initial_log_std"])
     shaping = residual_config(cfg)
     model.residual_config = {
@@ -638,6 +749,18 @@ def _model(
         "residual": asdict(shaping),
     }
     return model
+
+
+def _agent_info(args: TrainArgs, cfg: dict[str, Any], commands: list[str]) -> dict[str, Any]:
+    """The :data:`~agents.kinds.INFO_KEY` record of a model of this run."""
+    return {
+        "agent": cfg["agent"],
+        "algo": args.algo,
+        "env": ENV_IDS[cfg["agent"]],
+        "seed": args.seed,
+        "commands": commands,
+        "git_sha": git_sha(),
+    }
 
 
 def _callbacks(args: TrainArgs, cfg: dict[str, Any], validation: ValidationCallback):

@@ -1,0 +1,100 @@
+"""What a model saved by ``train.py`` is: its agent kind, algorithm, env and training.
+
+``train.py`` trains two kinds of agent (``docs/design.md`` §11):
+
+- ``residual``: a force residual on a base law, on ``CableRobotResidual-v0``
+  (:mod:`agents.residual_env`); scored as the policy ``residual``;
+- ``scratch``: the plain SB3 policy on ``CableRobot-v0`` itself, its observation in and
+  its tension action out (:mod:`agents.scratch`); scored as the policy named by its
+  algorithm (``ppo``, ``sac``, ``td3``).
+
+Each model carries :data:`INFO_KEY` in its ``data`` JSON: ``{"agent", "algo", "env",
+"seed", "commands", "git_sha"}``, the commands being the exact ``train.py`` command
+lines of the run (one per start or ``--resume``). The evaluator reads it, without
+unpickling anything, to refuse a model given to a policy of another kind and to record
+in the policy's row how the model was trained. A model saved before agents carried it
+is a residual agent.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from agents.model_files import read_data
+
+__all__ = [
+    "AGENTS",
+    "ENV_IDS",
+    "INFO_KEY",
+    "check_model_kind",
+    "model_provenance",
+    "policy_of",
+    "saved_agent",
+]
+
+AGENTS = ("residual", "scratch")  # train.py --agent, the first the default
+ENV_IDS = {"residual": "CableRobotResidual-v0", "scratch": "CableRobot-v0"}
+INFO_KEY = "agent_info"  # the model attribute (and data entry) that says what it is
+
+
+def policy_of(agent: str, algo: str) -> str:
+    """The registered policy that scores an ``agent`` model of algorithm ``algo``."""
+    return "residual" if agent == "residual" else algo
+
+
+def saved_agent(path: str | Path) -> dict[str, Any]:
+    """The :data:`INFO_KEY` record of the model zip at ``path`` (nothing is unpickled).
+
+    A model without one (saved before the record existed) is a residual agent of the
+    algorithm its policy class names.
+
+    Raises:
+        ValueError: one line naming the file: not a model, or a malformed record.
+    """
+    from agents.residual import ALGORITHMS, model_algorithm
+
+    algo = model_algorithm(path)
+    info = read_data(path).get(INFO_KEY)
+    if info is None:
+        return {"agent": "residual", "algo": algo}
+    if not isinstance(info, Mapping):
+        raise ValueError(f"{path}: malformed model: its {INFO_KEY!r} entry is not a table")
+    agent, saved_algo = info.get("agent"), info.get("algo")
+    if agent not in AGENTS or saved_algo not in ALGORITHMS:
+        raise ValueError(
+            f"{path}: malformed model: it says it is a {agent!r} agent of algorithm "
+            f"{saved_algo!r} (agents: {', '.join(AGENTS)}; algorithms: {', '.join(ALGORITHMS)})"
+        )
+    if saved_algo != algo:
+        raise ValueError(f"{path}: malformed model: it says {saved_algo} but holds a {algo} policy")
+    return dict(info)
+
+
+def check_model_kind(path: str | Path, policy: str) -> dict[str, Any]:
+    """The model's record, if it is scored as ``policy``; else one line saying what it is.
+
+    Raises:
+        ValueError: the file is not a model of ``policy`` (or not a model at all).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"model file not found: {path}")
+    info = saved_agent(path)
+    owner = policy_of(info["agent"], info["algo"])
+    if owner != policy:
+        what = "a residual" if info["agent"] == "residual" else "a from-scratch"
+        raise ValueError(
+            f"{path} holds {what} {info['algo']} agent, scored as --policy {owner}, "
+            f"not --policy {policy}"
+        )
+    return info
+
+
+def model_provenance(path: str | Path, info: Mapping[str, Any]) -> dict[str, Any]:
+    """How a model was trained, for its policy's row: the file, its SHA-256, the record."""
+    path = Path(path)
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    return {"model": str(path), "sha256": digest, **dict(info)}
