@@ -27,17 +27,34 @@ from agents.model_files import read_data
 
 __all__ = [
     "AGENTS",
+    "ALGORITHMS",
     "ENV_IDS",
     "INFO_KEY",
     "check_model_kind",
+    "model_algorithm",
     "model_provenance",
     "policy_of",
     "saved_agent",
 ]
 
+ALGORITHMS = ("sac", "td3", "ppo")  # the SB3 algorithms train.py trains
 AGENTS = ("residual", "scratch")  # train.py --agent, the first the default
 ENV_IDS = {"residual": "CableRobotResidual-v0", "scratch": "CableRobot-v0"}
 INFO_KEY = "agent_info"  # the model attribute (and data entry) that says what it is
+
+
+def model_algorithm(path: str | Path) -> str:
+    """Which SB3 algorithm saved the model zip at ``path`` (read from its ``data`` entry)."""
+    data = read_data(path)
+    if not isinstance(data, dict) or not isinstance(data.get("policy_class", {}), dict):
+        raise ValueError(f"{path}: malformed model: its 'data' entry has no policy_class table")
+    module = str(data.get("policy_class", {}).get("__module__", ""))
+    for algo in ALGORITHMS:
+        if f".{algo}." in module or module.endswith(f".{algo}"):
+            return algo
+    if "ActorCriticPolicy" in str(data.get("policy_class", {})):
+        return "ppo"
+    raise ValueError(f"{path}: cannot tell which algorithm saved this model")
 
 
 def policy_of(agent: str, algo: str) -> str:
@@ -54,8 +71,6 @@ def saved_agent(path: str | Path) -> dict[str, Any]:
     Raises:
         ValueError: one line naming the file: not a model, or a malformed record.
     """
-    from agents.residual import ALGORITHMS, model_algorithm
-
     algo = model_algorithm(path)
     info = read_data(path).get(INFO_KEY)
     if info is None:

@@ -1,5 +1,12 @@
 """The learned agents' side of the policy registry: the residual agent, from a model saved
-by ``train.py`` or by an RL Baselines3 Zoo run.
+by ``train.py`` or by an RL Baselines3 Zoo run, and the agents ``train.py --agent scratch``
+trains on ``CableRobot-v0`` itself, one policy per algorithm (``ppo``, ``sac``, ``td3``).
+
+Each checks that a model file is one of its own (:func:`agents.kinds.check_model_kind`),
+so a residual model given to ``--policy ppo``, or the other way round, is one error line,
+and ``evaluate.py --leaderboard --model A --model B`` can give each file to its policy.
+The row of a policy built from a ``train.py`` model records how it was trained
+(:func:`agents.kinds.model_provenance`: the file, its SHA-256, the commands).
 
 :func:`registered_policies` is this package's entry in the ``cable_env.policies``
 entry-point group (``pyproject.toml``); the registry itself, and the loader of users'
@@ -8,12 +15,14 @@ controllers, are :mod:`cable_env.bench.policies`.
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
 
+from agents.kinds import ALGORITHMS, check_model_kind, model_algorithm, model_provenance
 from agents.model_files import ARCHIVE_LIMIT, TRUST_HINT, first_line
 from cable_env.bench.policies import PolicySpec
 from cable_env.inputs import read_text
@@ -21,7 +30,9 @@ from cable_env.sim.params import PlantParams
 
 __all__ = [
     "RESIDUAL_ENV_ID",
+    "check_residual_model",
     "load_residual",
+    "load_scratch",
     "load_zoo_residual",
     "registered_policies",
     "zoo_run_folder",
@@ -117,11 +128,7 @@ def load_zoo_residual(
     is read only with ``trust_pickle``. The model zip itself is read without unpickling
     (:func:`agents.model_files.load_model`) unless ``trust_pickle``.
     """
-    from agents.residual import (
-        ResidualPolicy,
-        load_sb3_model,
-        model_algorithm,
-    )
+    from agents.residual import ResidualPolicy, load_sb3_model
     from agents.residual_env import ResidualConfig, residual_action_space
 
     path = Path(model)
@@ -162,15 +169,51 @@ def load_residual(
         return load_zoo_residual(model, params, dt, trust_pickle)
     from agents.residual import load_residual_policy
 
-    return load_residual_policy(model, params, dt, trust_pickle=trust_pickle)
+    info = check_model_kind(model, "residual")
+    policy = load_residual_policy(model, params, dt, trust_pickle=trust_pickle)
+    policy.provenance = {**model_provenance(model, info), "base": policy.config.base}
+    return policy
+
+
+def check_residual_model(model: str | Path) -> None:
+    """Refuse a file that is not a residual agent's model (an RL Zoo run's is one)."""
+    if zoo_run_folder(model) is None:
+        check_model_kind(model, "residual")
+
+
+def load_scratch(
+    params: PlantParams,
+    dt: float,
+    *,
+    algo: str,
+    model: str | Path,
+    trust_pickle: bool = False,
+    **_: Any,
+) -> Any:
+    """The from-scratch ``algo`` agent in ``model`` (``train.py --agent scratch``).
+
+    The registry's builder: the plant, gain preset and true plant are not used.
+    """
+    from agents.scratch import load_scratch_policy
+
+    return load_scratch_policy(model, algo, trust_pickle=trust_pickle)
 
 
 def registered_policies() -> dict[str, PolicySpec]:
     """The learned policies for the registry (entry point ``agents`` of ``cable_env.policies``)."""
-    return {
+    specs = {
         "residual": PolicySpec(
             build=load_residual,
             description="residual RL agent on top of msmc (SB3 SAC, TD3 or PPO; needs --model)",
             needs_model=True,
+            check_model=check_residual_model,
         )
     }
+    for algo in sorted(ALGORITHMS):
+        specs[algo] = PolicySpec(
+            build=functools.partial(load_scratch, algo=algo),
+            description=f"SB3 {algo.upper()} trained from scratch on CableRobot-v0 (needs --model)",
+            needs_model=True,
+            check_model=functools.partial(check_model_kind, policy=algo),
+        )
+    return specs

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
+from agents.kinds import ALGORITHMS, model_algorithm
 from agents.model_files import (
     archive_sizes,
     first_line,
@@ -199,9 +200,6 @@ class ResidualPolicy:
         return action[0] if single else action
 
 
-ALGORITHMS = ("sac", "td3", "ppo")
-
-
 def algorithm_class(algo: str):
     from stable_baselines3 import PPO, SAC, TD3
 
@@ -209,20 +207,6 @@ def algorithm_class(algo: str):
     if algo not in classes:
         raise ValueError(f"unknown algorithm {algo!r}; use one of {', '.join(ALGORITHMS)}")
     return classes[algo]
-
-
-def model_algorithm(path: str | Path) -> str:
-    """Which SB3 algorithm saved the model zip at ``path`` (read from its ``data`` entry)."""
-    data = read_data(path)
-    if not isinstance(data, dict) or not isinstance(data.get("policy_class", {}), dict):
-        raise ValueError(f"{path}: malformed model: its 'data' entry has no policy_class table")
-    module = str(data.get("policy_class", {}).get("__module__", ""))
-    for algo in ALGORITHMS:
-        if f".{algo}." in module or module.endswith(f".{algo}"):
-            return algo
-    if "ActorCriticPolicy" in str(data.get("policy_class", {})):
-        return "ppo"
-    raise ValueError(f"{path}: cannot tell which algorithm saved this model")
 
 
 def load_residual_policy(

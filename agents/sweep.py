@@ -191,7 +191,7 @@ def load_sweep(path: str | Path) -> SweepConfig:
     for key in ("algo", "timesteps", "seeds", "out"):
         if key not in raw:
             raise _fail(where, f"missing field {key!r}")
-    from agents.residual import ALGORITHMS
+    from agents.kinds import ALGORITHMS
 
     if raw["algo"] not in ALGORITHMS:
         raise _fail(where, f"algo must be one of {', '.join(ALGORITHMS)}, got {raw['algo']!r}")

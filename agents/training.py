@@ -53,10 +53,9 @@ import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 
 from agents import runs
-from agents.kinds import AGENTS, ENV_IDS, INFO_KEY
+from agents.kinds import AGENTS, ALGORITHMS, ENV_IDS, INFO_KEY
 from agents.model_files import first_line
 from agents.residual import (
-    ALGORITHMS,
     RESIDUAL_SCALE,
     ResidualPolicy,
     ResidualVecEnv,

@@ -54,8 +54,9 @@ def test_the_builtins_are_registered_in_their_order_with_their_flags():
     from baselines.registry import PAPER_GAINS, POLICIES
     from cable_env.sim.params import PlantParams
 
-    assert policies.policy_names() == [*POLICIES, "residual"]
-    assert policies.learned_names() == ["residual"]
+    learned = ["residual", "ppo", "sac", "td3"]  # the residual, then the from-scratch agents
+    assert policies.policy_names() == [*POLICIES, *learned]
+    assert policies.learned_names() == learned
     assert policies.preset_names("paper") == list(PAPER_GAINS)
     plant = PlantParams()
     for name, (law, disturbance, _) in POLICIES.items():
@@ -71,7 +72,7 @@ def test_make_policy_refuses_what_does_not_go_together():
     with pytest.raises(ValueError, match=r"unknown policy 'nosuch'; available: msmc, "):
         make_policy("nosuch", plant, plant.dt)
     with pytest.raises(
-        ValueError, match=r"--model is for learned policies \(residual\), not 'pid'"
+        ValueError, match=r"--model is for learned policies \(residual, ppo, sac, td3\), not 'pid'"
     ):
         make_policy("pid", plant, plant.dt, model="m.zip")
     with pytest.raises(ValueError, match="policy 'residual' needs --model PATH"):

@@ -17,7 +17,7 @@ from typing import Any
 
 from cable_env.bench import running, submissions
 from cable_env.bench.evaluation import batches, evaluate
-from cable_env.bench.policies import is_user_policy, learned_names, policy_name
+from cable_env.bench.policies import assign_models, is_user_policy, learned_names, policy_name
 from cable_env.bench.reporting import leaderboard_doc, run_meta, write_leaderboard
 from cable_env.bench.scoring import BASELINE, REFERENCE, TRACKS
 from cable_env.identity import IDENTITY_VERSION, is_current_hash, scenario_hash
@@ -38,7 +38,7 @@ def _ray_part(make_policy, name, specs, seeds, model, preset, audits, cwd):
     return evaluate(policy, specs, seeds, audits=audits)
 
 
-def _ray_grid(address, entries, scenarios, seeds, make_policy, args, audits, bar):
+def _ray_grid(address, entries, scenarios, seeds, make_policy, args, audits, bar, models):
     """``--ray``: every (policy, batch of scenarios) as a Ray task, the batches the serial
     run makes (:func:`~cable_env.bench.evaluation.batches`), so that every robot shares
     its env with the same others; ``{policy: {scenario: ScenarioResult}}``."""
@@ -52,10 +52,9 @@ def _ray_grid(address, entries, scenarios, seeds, make_policy, args, audits, bar
         ray.init(address=None if address == "local" else address, include_dashboard=False)
     try:
         task = ray.remote(_ray_part)
-        learned = learned_names()
         cells = {}
         for name in entries:
-            model = args.model if name in learned else None
+            model = models.get(name)
             for chunk in batches(scenarios, len(seeds)):
                 group = [scenarios[j] for j in chunk]
                 ref = task.remote(
@@ -133,9 +132,13 @@ def leaderboard(
     ladders: Sequence[Any] = (),
 ) -> int:
     """``--leaderboard``: every chosen policy on ``scenarios`` × ``seeds``, files in --out
-    (``ladders``: the ladders whose levels are among ``scenarios``)."""
-    learned = learned_names()  # built from --model: on the leaderboard only when given one
-    entries = [n for n in names if n not in learned or args.model]
+    (``ladders``: the ladders whose levels are among ``scenarios``).
+
+    Each ``--model`` goes to the learned policy it is a model of (:func:`assign_models`);
+    a learned policy is on the leaderboard when it has one."""
+    models = assign_models(args.model)
+    learned = learned_names()
+    entries = [n for n in names if n not in learned or n in models]
     if args.policies:
         unknown = [n for n in args.policies if n not in names and not is_user_policy(n)]
         if unknown:
@@ -158,10 +161,10 @@ def leaderboard(
         ray_parts = None
         if args.ray:
             ray_parts = _ray_grid(
-                args.ray, entries, scenarios, seeds, make_policy, args, audits, bar
+                args.ray, entries, scenarios, seeds, make_policy, args, audits, bar, models
             )
         for name in entries:
-            model = args.model if name in learned else None
+            model = models.get(name)
             result = running.evaluate_policy(
                 name, scenarios, seeds, make_policy, model, args.preset,
                 None if args.ray else bar, audits, None if ray_parts is None else ray_parts[name],

@@ -108,7 +108,13 @@ def build_parser(description: str) -> argparse.ArgumentParser:
     )
     p.add_argument("--json", metavar="PATH", help="write the metrics as JSON")
     p.add_argument("--plot", metavar="DIR", help="write PNG figures into DIR")
-    p.add_argument("--model", metavar="PATH", help="trained model of a learned policy")
+    p.add_argument(
+        "--model",
+        action="append",
+        metavar="PATH",
+        help="trained model of a learned policy (with --leaderboard: once per learned "
+        "policy, each file given to the policy it is a model of)",
+    )
     p.add_argument(
         "--trust-pickle",
         action="store_true",
@@ -364,6 +370,11 @@ def run_evaluate(
             scenarios, ladders = _scenarios(args, default_split=None)
             return audit_command.run_audit(args, scenarios, seeds, ladders)
         _check_flags(args)
+        if args.model is not None and len(args.model) > 1 and not args.leaderboard:
+            raise ValueError(
+                "--model: one policy takes one model; several go with --leaderboard, "
+                "one per learned policy"
+            )
         if args.leaderboard:
             args.out = DEFAULT_OUT if args.out is None else args.out
         elif args.policy is None:
@@ -430,11 +441,12 @@ def _run(
         raise ValueError(f"unknown policy {args.policy!r}; available: {', '.join(names)}")
     if policies.is_user_policy(args.policy):
         probe_policy(make_policy, args.policy, scenarios[0], seeds[0])
+    model = args.model[0] if args.model else None
     t0 = time.perf_counter()
     shared = audits(scenarios, seeds)
     with progress(len(scenarios), args.policy) as bar:
         result = evaluate_policy(
-            args.policy, scenarios, seeds, make_policy, args.model, args.preset, bar, shared,
+            args.policy, scenarios, seeds, make_policy, model, args.preset, bar, shared,
             ladders=ladders,
         )  # fmt: skip
     meta = run_meta(seeds, {s.name: scenario_hash(s) for s in scenarios})
@@ -458,12 +470,11 @@ def _run(
             for name in dict.fromkeys([*FIGURE_POLICIES, args.policy]):
                 if name not in names and not policies.is_user_policy(name):
                     continue
-                model = args.model if name == args.policy else None
                 policy = make_policy(
                     name,
                     spec.nominal,
                     spec.plant.dt,
-                    model=model,
+                    model=model if name == args.policy else None,
                     preset=args.preset,
                     true_params=spec.plant,
                 )

@@ -18,7 +18,8 @@ entry point names a function that takes no argument and returns a mapping from p
 name to either
 
 - a :class:`PolicySpec` (how the built-ins register: their own builder, gain presets,
-  ``needs_model`` for a learned policy that loads ``--model``), or
+  ``needs_model`` for a learned policy that loads ``--model``, ``check_model`` to tell
+  its model files from other policies'), or
 - a class or factory of the protocol above, wrapped as a user's controller is.
 
 The entry point's own name is a label for messages (the project uses ``baselines`` and
@@ -72,6 +73,7 @@ __all__ = [
     "GROUP",
     "PolicySpec",
     "UserPolicy",
+    "assign_models",
     "is_user_policy",
     "learned_names",
     "load_user_factory",
@@ -103,12 +105,17 @@ class PolicySpec:
         needs_model: a learned policy: it is built only from a trained model (``--model``),
             and no other policy takes one.
         presets: the gain presets it can be built with (``--preset``).
+        check_model: a learned policy's test of a model file, ``check_model(path)``:
+            returns if the file is a model of this policy, else raises ``ValueError``
+            with one line saying what it is. ``evaluate.py --leaderboard --model A
+            --model B`` gives each file to the one learned policy whose test it passes.
     """
 
     build: Callable[..., Any]
     description: str = ""
     needs_model: bool = False
     presets: tuple[str, ...] = ("tuned",)
+    check_model: Callable[[str | Path], Any] | None = None
 
 
 def is_user_policy(name: str) -> bool:
@@ -207,6 +214,39 @@ def policy_names() -> list[str]:
 def learned_names() -> list[str]:
     """The registered policies built from a trained model (``--model``)."""
     return [name for name, spec in registered().items() if spec.needs_model]
+
+
+def assign_models(models: list[str] | None) -> dict[str, str]:
+    """Each model file given to ``--leaderboard`` by the learned policy it is a model of.
+
+    Raises:
+        ValueError: one line: a file no learned policy takes (with what the first
+            learned policy's ``check_model`` says it is), or two files of one policy.
+    """
+    owners: dict[str, str] = {}
+    learned = {n: s for n, s in registered().items() if s.needs_model}
+    for path in models or []:
+        takers, reasons = [], []
+        for name, spec in learned.items():
+            if spec.check_model is None:
+                continue
+            try:
+                spec.check_model(path)
+            except ValueError as exc:
+                reasons.append(str(exc))
+            else:
+                takers.append(name)
+        if len(takers) != 1:
+            why = reasons[0] if not takers and reasons else f"taken by {', '.join(takers)}"
+            raise ValueError(f"--model {path}: no one learned policy takes it ({why})")
+        name = takers[0]
+        if name in owners:
+            raise ValueError(
+                f"--model {owners[name]} and --model {path} are both models of policy "
+                f"{name!r}; give one model per learned policy"
+            )
+        owners[name] = path
+    return owners
 
 
 def preset_names(preset: str) -> list[str]:

@@ -10,7 +10,7 @@ Their JSON is the layout of ``evaluate.py --json`` (``docs/design.md`` §9)::
     {"policy", "scenarios": {name: {track, audit, episodes, seeds, scenario_hash}},
      "per_scenario": {name: {metric: {mean, std, ci95}}},
      "per_seed": {name: {metric: [value per seed]}}, "overall": {metric: {...}},
-     "privileged", "provenance" (a user's policy only),
+     "privileged", "provenance" (a user's policy, or a learned one's model and training),
      "ladders": {name: {field, levels, scenarios, feasibility_limit, tolerance, …}} (if any),
      "episodes", "meta" (if any)}
 
@@ -120,7 +120,7 @@ class PolicyResult:
     overall: Summary  # pooled over every episode of every scenario
     policy: str | None = None
     privileged: bool = False
-    provenance: Any = None  # where a user's controller came from
+    provenance: Any = None  # where a user's controller, or a learned policy's model, came from
     meta: Mapping[str, Any] | None = field(default=None, compare=False)  # run provenance
     ladders: tuple[LadderInfo, ...] = ()  # the ladders whose levels are among the scenarios
 

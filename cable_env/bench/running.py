@@ -110,7 +110,9 @@ def evaluate_policy(
             true_params=first.plant,
         )  # fmt: skip
         privileged = bool(getattr(policy, "privileged", False))
-        if hasattr(policy, "provenance"):  # a user's controller: where its code came from
+        # A user's controller: where its code came from; a learned policy: its model file
+        # and how that was trained.
+        if hasattr(policy, "provenance"):
             provenance = policy.provenance
         try:
             if parts is not None:
