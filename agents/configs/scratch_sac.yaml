@@ -22,10 +22,10 @@ hyperparameters:         # passed to stable_baselines3.SAC
   train_freq: 1
   gradient_steps: 2      # 2 updates per 16 transitions: what 25 minutes on one core allow
   ent_coef: auto
-eval_freq: 250000
+eval_freq: 100000
 eval_seeds: [10000, 10001, 10002]
 eval_scenarios: [base-wind, dryden-figure8, dryden-gusty, dryden-light, gust-train,
                  helix-breeze, kaimal, random-gusts]
 selection_tv_ratio: 5.0
-checkpoint_freq: 500000
+checkpoint_freq: 350000
 torch_threads: 1
