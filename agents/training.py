@@ -125,7 +125,7 @@ class TrainArgs:
     seed: int
     out: Path  # run folder
     resume: bool = False  # continue from the last checkpoint in ``out``
-    config: Path | None = None  # YAML file; default agents/configs/<algo>.yaml
+    config: Path | None = None  # YAML file; default agents/configs/[scratch_]<algo>.yaml
     progress: bool = True
     overwrite: bool = False  # a fresh run may delete another run's files in ``out``
     agent: str = "residual"  # residual (on a base law) | scratch (CableRobot-v0 itself)

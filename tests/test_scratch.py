@@ -161,7 +161,7 @@ def test_a_leaderboard_holds_the_learned_rows_with_their_training(scratch_run, t
     out = tmp_path / "board"
     status, _, err = evaluate_in_process(
         capsys, "--leaderboard", "--policies", "ppo", "residual", "--scenario", "paper",
-        "--seeds", "0", "--model", str(SHIPPED_RESIDUAL), "--model", str(scratch_run["ppo"]),
+        "--seeds", "0", "--model", str(SHIPPED_RESIDUAL), str(scratch_run["ppo"]),
         "--out", str(out),
     )  # fmt: skip
     assert status == 0, err

@@ -110,9 +110,10 @@ def build_parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--plot", metavar="DIR", help="write PNG figures into DIR")
     p.add_argument(
         "--model",
-        action="append",
+        nargs="+",
+        action="extend",
         metavar="PATH",
-        help="trained model of a learned policy (with --leaderboard: once per learned "
+        help="trained model of a learned policy (with --leaderboard: one per learned "
         "policy, each file given to the policy it is a model of)",
     )
     p.add_argument(
