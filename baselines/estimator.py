@@ -1,20 +1,16 @@
 """Kalman filter of the payload's position and velocity, batched over robots.
 
-Per axis the state is s = (q, q̇, b): position, velocity and a bias b of the model's
-acceleration, whose input is the acceleration a_k of the tension model (nominal mass,
-measured tensions, the observer's disturbance estimate d̂):
+Per axis the state is s = (q, q̇) and the input the acceleration a_k of the tension
+model (nominal mass, measured tensions, the observer's disturbance estimate d̂):
 
-    a_k = (W(q̂_k) T̃_k + d̂_k − G)/m,    s_{k+1} = F s_k + g a_k + g w_k + e₃ u_k,
-    F = [[1, dt, dt²/2], [0, 1, dt], [0, 0, 1]],  g = (dt²/2, dt, 0),
-    w_k ~ N(0, σ_a²),  u_k ~ N(0, σ_b² dt),
+    a_k = (W(q̂_k) T̃_k + d̂_k − G)/m,    s_{k+1} = F s_k + g a_k + g w_k,
+    F = [[1, dt], [0, 1]],  g = (dt²/2, dt),  w_k ~ N(0, σ_a²),
 
-with σ_a the model's fast acceleration error (the tension noise) and b a random walk
-of intensity σ_b (m/s² per √s) that takes up its slow error: the observer's lag behind
-a gust. The bias starts each episode at 0 with a standard deviation of 2 m/s²; with
-σ_b = 0 it is a constant. The measurements are y_k = H s_k + n_k, H = [I₂ 0], n_k ~
-N(0, diag(r_q, r_v)), and the filter is the textbook one (predict P⁻ = F P Fᵀ + Q; gain
-K = P⁻ Hᵀ (H P⁻ Hᵀ + R)⁻¹; update ŝ = s⁻ + K (y − H s⁻), P = P⁻ − K H P⁻), one 3 × 3
-covariance per robot shared by the three axes (the noise is isotropic).
+with σ_a the model's acceleration error (the observer's lag on d, the tension noise).
+The measurements are y_k = s_k + n_k, n_k ~ N(0, diag(r_q, r_v)), and the filter is the
+textbook one (predict P⁻ = F P Fᵀ + σ_a² g gᵀ; gain K = P⁻ (P⁻ + R)⁻¹; update
+ŝ = s⁻ + K (y − s⁻), P = (I − K) P⁻), one 2 × 2 covariance per robot shared by the
+three axes (the noise is isotropic).
 
 **Measurement noise estimated online.** The controller is not told the sensors' noise,
 and filtering clean measurements would only add lag, so R is estimated from the data by
@@ -25,7 +21,7 @@ difference of the velocity's one-step model residuals, (ṽ_k − ṽ_{k−1} �
 while the model's own error enters them only through its change over a step (dt² Δa,
 dt (Δa_k − Δa_{k−1}): µm and µm/s). Their squares are averaged over the axes and over
 time (exponential forgetting with weight α per step, bias-corrected as Adam's moments),
-so R̂ = mean / 6. Without sensor noise R̂ is tiny, K H → I and the filter passes the
+so R̂ = mean / 6. Without sensor noise R̂ is tiny, K → I and the filter passes the
 measurements through; with noise it settles to the steady-state gain of the true R.
 """
 
@@ -38,8 +34,7 @@ from numba import njit
 
 __all__ = ["KalmanFilter"]
 
-_R_FLOOR = 1e-14  # m², (m/s)²: R̂'s floor, keeps S = H P⁻ Hᵀ + R invertible
-_BIAS_VAR0 = 4.0  # (m/s²)²: the bias's variance at an episode start, (2 m/s²)²
+_R_FLOOR = 1e-14  # m², (m/s)²: R̂'s floor, keeps S = P⁻ + R invertible
 
 
 class KalmanFilter:
@@ -47,9 +42,7 @@ class KalmanFilter:
 
     Args:
         dt: control step, s.
-        accel_std: σ_a, the model's fast acceleration error, m/s².
-        bias_std: σ_b, the random-walk intensity of the acceleration bias, m/s² per √s
-            (0: a constant bias).
+        accel_std: σ_a, the model's acceleration error, m/s².
         forgetting: α, the weight of the newest sample in the noise estimate (1/α steps
             is its memory).
         measurement_var: fixed (r_q, r_v) in m², (m/s)² instead of the online estimate
@@ -59,22 +52,18 @@ class KalmanFilter:
     def __init__(
         self,
         dt: float,
-        accel_std: float = 1.0,
-        bias_std: float = 1.0,
+        accel_std: float = 1.25,
         forgetting: float = 0.02,
         measurement_var: tuple[float, float] | None = None,
     ) -> None:
         if not (math.isfinite(accel_std) and accel_std > 0):
             raise ValueError(f"Kalman filter accel_std must be positive, got {accel_std!r}")
-        if not (math.isfinite(bias_std) and bias_std >= 0):
-            raise ValueError(f"Kalman filter bias_std must be non-negative, got {bias_std!r}")
         if not 0 < forgetting <= 1:
             raise ValueError(f"Kalman filter forgetting must be in (0, 1], got {forgetting!r}")
         self.dt = float(dt)
-        self.f = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
-        g = np.array([0.5 * dt * dt, dt, 0.0])
+        self.f = np.array([[1.0, dt], [0.0, 1.0]])
+        g = np.array([0.5 * dt * dt, dt])
         self.q_proc = accel_std**2 * np.outer(g, g)
-        self.q_proc[2, 2] = bias_std**2 * dt
         self.g = g
         self.forgetting = float(forgetting)
         self.fixed_r = None if measurement_var is None else np.asarray(measurement_var, float)
@@ -82,11 +71,11 @@ class KalmanFilter:
 
     def reset(self, num_envs: int) -> None:
         n = num_envs
-        self.s = np.zeros((n, 3, 3))  # ŝ per axis: (q, q̇, b)
-        self.p = np.zeros((n, 3, 3))
+        self.s = np.zeros((n, 3, 2))  # ŝ per axis: (q, q̇)
+        self.p = np.zeros((n, 2, 2))
         self.accel = np.zeros((n, 3))  # a of the step just predicted over
-        self.prior = np.zeros((n, 3, 3))
-        self.p_prior = np.zeros((n, 3, 3))
+        self.prior = np.zeros((n, 3, 2))
+        self.p_prior = np.zeros((n, 2, 2))
         self.hist_y = np.zeros((n, 2, 3, 2))  # y_{k−1}, y_{k−2}
         self.hist_a = np.zeros((n, 3))  # a_{k−2}
         self.count = np.zeros(n, dtype=np.int64)  # measurements since the restart
@@ -108,10 +97,6 @@ class KalmanFilter:
             r = self.moment / (6.0 * self.weight[:, None])
         return np.where(self.weight[:, None] > 0, np.maximum(r, _R_FLOOR), _R_FLOOR)
 
-    def bias(self) -> np.ndarray:
-        """b̂, the estimated bias of the model acceleration, (N, 3) m/s²."""
-        return self.s[..., 2].copy()
-
     def correct(self, position: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Fuse this step's measurements; returns (q̂, q̇̂), each (N, 3)."""
         y = np.stack([position, velocity], axis=-1)  # (N, 3, 2)
@@ -119,8 +104,7 @@ class KalmanFilter:
         r_fixed = self.fixed_r if fixed else np.zeros(2)
         _correct(
             y, self.prior, self.p_prior, self.hist_y, self.accel, self.hist_a, self.count,
-            self.moment, self.weight, r_fixed, fixed, self.forgetting, self.dt,
-            self.s, self.p,
+            self.moment, self.weight, r_fixed, fixed, self.forgetting, self.dt, self.s, self.p,
         )  # fmt: skip
         return self.s[..., 0].copy(), self.s[..., 1].copy()
 
@@ -157,36 +141,32 @@ def _correct(y, prior, p_prior, hist_y, accel, hist_a, count, moment, weight, r_
             r1 = max(moment[i, 1] / (6.0 * weight[i]), _R_FLOOR)
         else:
             r0 = r1 = _R_FLOOR
-        if count[i] == 0:  # the first measurement is taken as it is, the bias at 0
+        if count[i] == 0:  # the first measurement is taken as it is
             for ax in range(3):
-                s_out[i, ax, 0], s_out[i, ax, 1], s_out[i, ax, 2] = y[i, ax, 0], y[i, ax, 1], 0.0
-            for r in range(3):
-                for c in range(3):
-                    p_out[i, r, c] = 0.0
-            p_out[i, 0, 0], p_out[i, 1, 1], p_out[i, 2, 2] = r0, r1, _BIAS_VAR0
+                s_out[i, ax, 0], s_out[i, ax, 1] = y[i, ax, 0], y[i, ax, 1]
+            p_out[i, 0, 0], p_out[i, 0, 1], p_out[i, 1, 0], p_out[i, 1, 1] = r0, 0.0, 0.0, r1
         else:
-            # K = P⁻ Hᵀ S⁻¹ (3 × 2), S = H P⁻ Hᵀ + R in closed form; ŝ = s⁻ + K ν;
-            # P = P⁻ − K H P⁻, symmetrised
-            pp = p_prior[i]
-            s00, s01, s11 = pp[0, 0] + r0, 0.5 * (pp[0, 1] + pp[1, 0]), pp[1, 1] + r1
-            det = s00 * s11 - s01 * s01
-            i00, i01, i11 = s11 / det, -s01 / det, s00 / det
-            k = np.empty((3, 2))
-            for r in range(3):
-                c0, c1 = pp[r, 0], pp[r, 1]
-                k[r, 0] = c0 * i00 + c1 * i01
-                k[r, 1] = c0 * i01 + c1 * i11
+            # K = P⁻ (P⁻ + R)⁻¹, 2 × 2 in closed form; ŝ = s⁻ + K ν; P = (I − K) P⁻
+            p00, p01, p11 = (
+                p_prior[i, 0, 0],
+                0.5 * (p_prior[i, 0, 1] + p_prior[i, 1, 0]),
+                p_prior[i, 1, 1],
+            )
+            s00, s11 = p00 + r0, p11 + r1
+            det = s00 * s11 - p01 * p01
+            i00, i01, i11 = s11 / det, -p01 / det, s00 / det
+            k00, k01 = p00 * i00 + p01 * i01, p00 * i01 + p01 * i11
+            k10, k11 = p01 * i00 + p11 * i01, p01 * i01 + p11 * i11
             for ax in range(3):
                 n0, n1 = y[i, ax, 0] - prior[i, ax, 0], y[i, ax, 1] - prior[i, ax, 1]
-                for r in range(3):
-                    s_out[i, ax, r] = prior[i, ax, r] + k[r, 0] * n0 + k[r, 1] * n1
-            for r in range(3):
-                for c in range(3):
-                    p_out[i, r, c] = pp[r, c] - (k[r, 0] * pp[0, c] + k[r, 1] * pp[1, c])
-            for r in range(3):
-                for c in range(r):
-                    sym = 0.5 * (p_out[i, r, c] + p_out[i, c, r])
-                    p_out[i, r, c] = p_out[i, c, r] = sym
+                s_out[i, ax, 0] = prior[i, ax, 0] + k00 * n0 + k01 * n1
+                s_out[i, ax, 1] = prior[i, ax, 1] + k10 * n0 + k11 * n1
+            q00 = p00 - (k00 * p00 + k01 * p01)
+            q01 = p01 - (k00 * p01 + k01 * p11)
+            q10 = p01 - (k10 * p00 + k11 * p01)
+            q11 = p11 - (k10 * p01 + k11 * p11)
+            p_out[i, 0, 0], p_out[i, 1, 1] = q00, q11
+            p_out[i, 0, 1] = p_out[i, 1, 0] = 0.5 * (q01 + q10)
         for ax in range(3):
             for j in range(2):
                 hist_y[i, 1, ax, j] = hist_y[i, 0, ax, j]

@@ -75,14 +75,12 @@ the policy after a rollout. ``last_prediction`` is the plan's x₁ (deviations),
 high-gain MPC become tension chattering, so ``mpc`` uses the Kalman estimate of
 position and velocity of :class:`baselines.estimator.KalmanFilter`. Its input is the
 tension model's acceleration (W(q̂) T̃ + d̂ − G)/m (nominal mass, measured tensions, the
-observer's d̂), a random-walk bias of that acceleration is one of its states (it takes
-up the observer's lag behind a gust), and its measurement noise is estimated online:
-with clean sensors the estimate is the measurement (every noise-free row keeps its
-numbers), with noisy ones the filter settles to the steady-state gain. The observer
-reads the same estimate. σ_a = 1 m/s² (``accel_std``) and σ_b = 1 m/s² per √s
-(``bias_std``) were chosen on train-split winds with the ``sensor-noise`` sensor block
-added (``docs/mpc.md``). ``mpc-oracle`` reads the true state: there is nothing to
-estimate, and it keeps no filter.
+observer's d̂), and its measurement noise is estimated online: with clean sensors the
+estimate is the measurement (every noise-free row keeps its numbers), with noisy ones
+the filter settles to the steady-state gain. The observer reads the same estimate.
+σ_a = 1.25 m/s² (``accel_std``) was chosen on train-split winds with the
+``sensor-noise`` sensor block added (``docs/mpc.md``). ``mpc-oracle`` reads the true
+state: there is nothing to estimate, and it keeps no filter.
 
 **Horizon and weights** (the defaults, equal to the tuned preset) come from a small
 coordinate grid on the train split only, run by ``scripts/tune_baselines.py`` with the
@@ -159,7 +157,6 @@ class MPC:
         solver: the QP solver, a name of :data:`baselines.box_qp.SOLVERS`.
         estimator: ``"kalman"`` (the state estimate above) or ``"none"`` (raw samples).
         accel_std: σ_a of the Kalman filter, m/s².
-        bias_std: σ_b of the Kalman filter's acceleration bias, m/s² per √s.
         check_unconstrained: try each QP's unconstrained minimiser first and call the
             solver only where it leaves the box (the same solution; False sends every
             QP to the solver, to time or compare solvers).
@@ -183,8 +180,7 @@ class MPC:
         max_iter: int = 400,
         solver: str = "daqp",
         estimator: str = "kalman",
-        accel_std: float = 1.0,
-        bias_std: float = 1.0,
+        accel_std: float = 1.25,
         check_unconstrained: bool = True,
     ) -> None:
         if disturbance not in ("observer", "true"):
@@ -215,7 +211,7 @@ class MPC:
             raise ValueError(f"MPC estimator must be 'kalman' or 'none', got {estimator!r}")
         # The privileged reference reads the true state: there is nothing to estimate.
         self.kalman = (
-            KalmanFilter(self.dt, accel_std, bias_std)
+            KalmanFilter(self.dt, accel_std)
             if estimator == "kalman" and not self.privileged
             else None
         )

@@ -17,76 +17,51 @@ from cable_env.scenarios import get_scenario
 DT = 0.01
 
 
-def textbook_kf(ys, accels, r, accel_std, bias_std, dt=DT):
-    """One axis of the filter written out: s = (q, q̇, b), s⁻ = F s + g a, P⁻ = F P Fᵀ + Q,
-    K = P⁻ Hᵀ (H P⁻ Hᵀ + R)⁻¹ with H = [I₂ 0]."""
-    f = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
-    g = np.array([0.5 * dt * dt, dt, 0.0])
-    q = accel_std**2 * np.outer(g, g) + np.diag([0.0, 0.0, bias_std**2 * dt])
-    h, rm = np.eye(3)[:2], np.diag(r)
-    x, p = np.r_[ys[0], 0.0], np.diag([*r, 4.0])
+def textbook_kf(ys, accels, r, accel_std, dt=DT):
+    """One axis of the filter written out: x⁻ = F x + g a, P⁻ = F P Fᵀ + Q, K = P⁻(P⁻+R)⁻¹."""
+    f = np.array([[1.0, dt], [0.0, 1.0]])
+    g = np.array([0.5 * dt * dt, dt])
+    q, rm = accel_std**2 * np.outer(g, g), np.diag(r)
+    x, p = ys[0].copy(), rm.copy()
     out = [x.copy()]
     for y, a in zip(ys[1:], accels[:-1], strict=True):
         x, p = f @ x + g * a, f @ p @ f.T + q
-        k = p @ h.T @ np.linalg.inv(h @ p @ h.T + rm)
-        x, p = x + k @ (y - h @ x), p - k @ h @ p
+        k = p @ np.linalg.inv(p + rm)
+        x, p = x + k @ (y - x), (np.eye(2) - k) @ p
         out.append(x.copy())
-    return np.array(out), k, (f, g, q, h, rm)
+    return np.array(out), k
 
 
 def test_filter_equals_the_textbook_equations_and_the_dare_gain():
     rng = np.random.default_rng(0)
-    steps, r, sigma, sigma_b = 600, (1e-6, 4e-4), 0.7, 1.5
+    steps, r, sigma = 600, (1e-6, 4e-4), 0.7
     accels = rng.standard_normal((steps, 1, 3))
     ys = rng.standard_normal((steps, 1, 3, 2)) * 0.01
-    kf = KalmanFilter(DT, accel_std=sigma, bias_std=sigma_b, measurement_var=r)
+    kf = KalmanFilter(DT, accel_std=sigma, measurement_var=r)
     kf.reset(1)
     est = []
     for k in range(steps):
         q, v = kf.correct(ys[k, :, :, 0], ys[k, :, :, 1])
-        est.append(np.stack([q, v, kf.bias()], axis=-1))
+        est.append(np.stack([q, v], axis=-1))
         kf.predict(accels[k])
-    est = np.array(est)[:, 0]  # (steps, 3, 3)
+    est = np.array(est)[:, 0]  # (steps, 3, 2)
     for axis in range(3):
-        ref, gain, (f, _, q, h, rm) = textbook_kf(
-            ys[:, 0, axis], accels[:, 0, axis], r, sigma, sigma_b
-        )
+        ref, gain = textbook_kf(ys[:, 0, axis], accels[:, 0, axis], r, sigma)
         np.testing.assert_allclose(est[:, axis], ref, rtol=1e-9, atol=1e-12)
     # the gain has converged to the steady state of the Riccati equation
-    p_prior = solve_discrete_are(f.T, h.T, q, rm)
-    np.testing.assert_allclose(
-        gain, p_prior @ h.T @ np.linalg.inv(h @ p_prior @ h.T + rm), rtol=1e-6
-    )
-
-
-def test_the_bias_state_learns_a_constant_error_of_the_model():
-    """A model acceleration 0.5 m/s² short of the truth, noisy sensors: b̂ → 0.5 m/s², and
-    the position estimate's error stays far below the noise (without the bias the model
-    error would be a lag of the estimate)."""
-    rng = np.random.default_rng(3)
-    n, steps, std, true_a = 4, 2000, (2e-3, 2e-2), np.array([0.5, -0.3, 0.2])
-    kf = KalmanFilter(DT)
-    kf.reset(n)
-    q, v = np.zeros((n, 3)), np.zeros((n, 3))
-    errors = []
-    for _ in range(steps):
-        q_hat, _ = kf.correct(
-            q + std[0] * rng.standard_normal((n, 3)), v + std[1] * rng.standard_normal((n, 3))
-        )
-        errors.append(q_hat - q)
-        kf.predict(np.zeros((n, 3)))  # the model says 0
-        q, v = q + DT * v + 0.5 * DT * DT * true_a, v + DT * true_a
-    np.testing.assert_allclose(kf.bias(), np.broadcast_to(true_a, (n, 3)), atol=0.15)
-    assert np.sqrt(np.mean(np.array(errors[500:]) ** 2)) < 0.5 * std[0]
+    f = np.array([[1.0, DT], [0.0, 1.0]])
+    g = np.array([0.5 * DT * DT, DT])
+    p_prior = solve_discrete_are(f.T, np.eye(2), sigma**2 * np.outer(g, g), np.diag(r))
+    np.testing.assert_allclose(gain, p_prior @ np.linalg.inv(p_prior + np.diag(r)), rtol=1e-6)
 
 
 def test_static_payload_estimate_converges_and_the_noise_is_estimated():
     """At rest (a = 0) with white noise of known std, R̂ → the true variance and the
-    estimate's error is far below the measurement's (the bias a constant, σ_b = 0)."""
+    estimate's error is far below the measurement's."""
     rng = np.random.default_rng(2)
     n, steps, std = 4, 3000, (2e-3, 2e-2)
     truth = np.array([9.0, 5.0, 4.0])
-    kf = KalmanFilter(DT, accel_std=0.2, bias_std=0.0, forgetting=0.01)
+    kf = KalmanFilter(DT, accel_std=0.2, forgetting=0.01)
     kf.reset(n)
     errors = []
     for _ in range(steps):
@@ -119,8 +94,6 @@ def test_bad_filter_settings_are_clear_errors():
         KalmanFilter(DT, accel_std=0.0)
     with pytest.raises(ValueError, match="forgetting"):
         KalmanFilter(DT, forgetting=0.0)
-    with pytest.raises(ValueError, match="bias_std"):
-        KalmanFilter(DT, bias_std=-1.0)
 
 
 def test_estimate_reduces_the_noise_of_the_velocity_fed_to_the_mpc():
@@ -141,4 +114,4 @@ def test_estimate_reduces_the_noise_of_the_velocity_fed_to_the_mpc():
             fed.append(policy.last_state[1] - info["qd"])
         obs, _, _, _, info = envs.step(action)
     rms = lambda e: float(np.sqrt(np.mean(np.square(e))))  # noqa: E731
-    assert rms(fed) < 0.7 * rms(raw)  # 0.60 × with the defaults (σ_a, σ_b = 1)
+    assert rms(fed) < 0.7 * rms(raw)  # 0.54 × with the default σ_a = 1 m/s²
