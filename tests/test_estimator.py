@@ -114,4 +114,4 @@ def test_estimate_reduces_the_noise_of_the_velocity_fed_to_the_mpc():
             fed.append(policy.last_state[1] - info["qd"])
         obs, _, _, _, info = envs.step(action)
     rms = lambda e: float(np.sqrt(np.mean(np.square(e))))  # noqa: E731
-    assert rms(fed) < 0.7 * rms(raw)  # 0.54 × with the default σ_a = 1 m/s²
+    assert rms(fed) < 0.7 * rms(raw)  # 0.59 × with the default σ_a = 1.25 m/s²
