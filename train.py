@@ -3,7 +3,7 @@
 python train.py --algo ppo --timesteps 2000000 --seed 0 --out runs/ppo
 python train.py --algo sac --timesteps 300000 --seed 0 --out runs/sac
 python train.py --algo sac --timesteps 500000 --seed 0 --out runs/sac --resume
-python train.py --agent scratch --algo ppo --timesteps 10000000 --seed 0 --out runs/scratch_ppo
+python train.py --agent scratch --algo ppo --timesteps 8000000 --seed 0 --out runs/scratch_ppo
 
 --agent residual (default) trains a force residual on a base law in CableRobotResidual-v0;
 --agent scratch trains the plain policy on CableRobot-v0 itself (its observation in, its
