@@ -48,6 +48,9 @@ def model_algorithm(path: str | Path) -> str:
     data = read_data(path)
     if not isinstance(data, dict) or not isinstance(data.get("policy_class", {}), dict):
         raise ValueError(f"{path}: malformed model: its 'data' entry has no policy_class table")
+    info = data.get(INFO_KEY)
+    if isinstance(info, dict) and info.get("algo") in ALGORITHMS:  # the record train.py writes
+        return str(info["algo"])
     module = str(data.get("policy_class", {}).get("__module__", ""))
     for algo in ALGORITHMS:
         if f".{algo}." in module or module.endswith(f".{algo}"):

@@ -141,12 +141,14 @@ def replacements(
     observation_space: Any,
     action_space: Any,
     settings: Mapping[str, Any] | None = None,
+    policy_class: type | None = None,
 ) -> dict[str, Any]:
     """A ``custom_objects`` value for every pickled entry of ``data``, rebuilt, not unpickled.
 
-    The policy class is the algorithm's ``MlpPolicy``; the spaces are the env's; transient
-    state is left for SB3 to rebuild; training-only arguments come from ``settings`` (the
-    run's SB3 keyword arguments) or SB3's defaults, as does any entry ``settings`` gives.
+    The policy class is ``policy_class``, by default the algorithm's ``MlpPolicy``; the
+    spaces are the env's; transient state is left for SB3 to rebuild; training-only
+    arguments come from ``settings`` (the run's SB3 keyword arguments) or SB3's defaults,
+    as does any entry ``settings`` gives.
 
     Raises:
         ValueError: an entry that none of these rebuilds (a policy built with classes in
@@ -159,7 +161,7 @@ def replacements(
         if name in TRAINING_ONLY and p.default is not inspect.Parameter.empty
     }
     fixed = {
-        "policy_class": cls.policy_aliases["MlpPolicy"],
+        "policy_class": policy_class or cls.policy_aliases["MlpPolicy"],
         "observation_space": observation_space,
         "action_space": action_space,
         **dict.fromkeys(TRANSIENT),
@@ -188,6 +190,7 @@ def load_model(
     *,
     settings: Mapping[str, Any] | None = None,
     trust_pickle: bool = False,
+    policy_class: type | None = None,
     **load_kwargs: Any,
 ) -> Any:
     """``cls.load(path, ...)`` with no pickle in the file unpickled (unless ``trust_pickle``).
@@ -199,6 +202,8 @@ def load_model(
         settings: SB3 keyword arguments of the run (a resumed run's config), for the
             training-only entries; None: SB3's defaults (evaluation never trains).
         trust_pickle: load the file as SB3 does, unpickling what it holds.
+        policy_class: the policy class to build (one of ours, never the file's), by
+            default the algorithm's ``MlpPolicy``.
         load_kwargs: passed to ``cls.load`` (``env``, ``device``, ...).
 
     Raises:
@@ -212,5 +217,5 @@ def load_model(
     data = read_data(path)
     if not isinstance(data, dict):
         raise ValueError(f"{path}: malformed model: its 'data' entry is not a table")
-    objects = replacements(cls, path, data, observation_space, action_space, settings)
+    objects = replacements(cls, path, data, observation_space, action_space, settings, policy_class)
     return cls.load(path, custom_objects=objects, **load_kwargs)

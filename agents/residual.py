@@ -48,6 +48,7 @@ __all__ = [
     "ResidualVecEnv",
     "load_residual_policy",
     "predict_in_blocks",
+    "saved_privileged",
     "saved_residual_config",
     "zero_last_layer",
 ]
@@ -152,13 +153,24 @@ def predict_in_blocks(model: Any, obs: np.ndarray, deterministic: bool = True) -
     return np.concatenate(blocks)[:n]
 
 
+def saved_privileged(model: Any) -> str | None:
+    """How a residual model was trained with privileged inputs (``privileged`` of its
+    config: ``critic``, ``teacher``), or None."""
+    saved = getattr(model, "residual_config", None)
+    return saved.get("privileged") if isinstance(saved, Mapping) else None
+
+
 class ResidualPolicy:
     """Evaluation policy of a trained residual agent (the shared policy protocol).
 
     Its actions are the same whatever the batch holds (:data:`INFERENCE_ROWS`).
-    """
 
-    privileged = False
+    A model trained with an asymmetric critic (``privileged: critic``) has observation
+    columns for the privileged features that only its critic read: they are fed as NaN,
+    so an actor that read them would answer NaN. A teacher (``privileged: teacher``)
+    reads them from the plant's ``info``: it is then a privileged policy, for training
+    and distillation only (:func:`load_residual_policy` refuses one).
+    """
 
     def __init__(
         self,
@@ -179,6 +191,8 @@ class ResidualPolicy:
         self.core = ResidualCore(params, dt, config)
         self.name = name
         self.num_envs = 0
+        self.mode = saved_privileged(model)
+        self.privileged = self.mode == "teacher"  # it reads the true wind from ``info``
 
     def reset(self, num_envs: int | None = None) -> None:
         if num_envs is not None:
@@ -196,6 +210,15 @@ class ResidualPolicy:
         if len(batch) != self.num_envs:
             self.reset(len(batch))
         aug = self.core.observe(batch, episode_start)
+        if self.mode is not None:
+            from agents.privileged import privileged_features
+
+            if self.mode == "teacher":
+                extra = privileged_features(info)
+            else:
+                extra = np.full((len(aug), self.model.observation_space.shape[0] - aug.shape[1]),
+                                np.nan, dtype=np.float32)  # fmt: skip
+            aug = np.concatenate([aug, extra], axis=1)
         action = self.core.act(predict_in_blocks(self.model, aug, deterministic))
         return action[0] if single else action
 
@@ -233,6 +256,17 @@ def load_residual_policy(
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{path}: the residual task saved with it is invalid ({exc})") from None
     obs_space, act_space = config.observation_space(), residual_action_space()
+    saved = data.get("residual_config")
+    mode = saved.get("privileged") if isinstance(saved, Mapping) else None
+    if mode == "teacher":
+        raise ValueError(
+            f"{path}: a teacher, whose actor reads the true wind and plant state; it is not "
+            "a deployable policy (distil a student from it: python scripts/distill.py)"
+        )
+    if mode is not None:
+        from agents.privileged import widened
+
+        obs_space = widened(obs_space)
     model = load_sb3_model(path, algo, obs_space, act_space, trust_pickle)
     return ResidualPolicy(model, params, dt, config=config)
 
@@ -244,10 +278,12 @@ def load_sb3_model(
     unless ``trust_pickle``; any failure is one ``ValueError`` line naming the file."""
     _check_weights(path)
     check_saved_spaces(path, read_data(path), obs_space, act_space)
+    from agents.privileged import policy_class_for
+
     try:
         return load_model(
-            algorithm_class(algo), path, obs_space, act_space,
-            trust_pickle=trust_pickle, device="cpu",
+            algorithm_class(algo), path, obs_space, act_space, trust_pickle=trust_pickle,
+            policy_class=policy_class_for(read_data(path)), device="cpu",
         )  # fmt: skip
     except ValueError as exc:
         if str(exc).startswith(f"{path}: "):  # ours: a refusal that names the file already

@@ -379,8 +379,9 @@ def make_base(name: str, params: PlantParams, dt: float) -> Any:
 
     Raises:
         ValueError: an unknown name, a privileged policy (it reads the true wind, which
-            a deployed residual cannot), or a policy without a force law to add to (MPC
-            optimises tensions directly).
+            a deployed residual cannot), or a policy without a force law to add to.
+            ``mpc``, which optimises the tensions directly, is wrapped in
+            :class:`agents.bases.TensionCommandBase`.
     """
     try:
         base = make_policy(name, params=params, dt=dt)
@@ -391,12 +392,16 @@ def make_base(name: str, params: PlantParams, dt: float) -> Any:
             f"residual base {name!r} is privileged (it reads the true wind or plant); a "
             "deployed residual reads observations only"
         )
+    if not hasattr(base, "desired_force") and hasattr(base, "last_command"):
+        from agents.bases import TensionCommandBase
+
+        return TensionCommandBase(base, params)  # mpc: its command's force is u
     needed = ("desired_force", "tension_action", "last_estimate", "last_feasible")
     if not all(hasattr(base, attr) for attr in needed):
         raise ValueError(
             f"residual base {name!r} has no force law (desired_force, tension_action) for "
             "the residual to add to; bases: the force laws msmc, smc-dob, pd-dob, pid-dob, "
-            "msmc-nodob, smc, pd, pid, ctc"
+            "msmc-nodob, smc, pd, pid, ctc, and mpc"
         )
     return base
 
@@ -451,6 +456,10 @@ class ResidualCore:
 
     def peek(self, obs: np.ndarray) -> np.ndarray:
         """The agent's observation of ``obs`` without advancing anything (final states)."""
+        if hasattr(self.base, "peek_force"):  # a base too costly to copy (mpc)
+            force, d_hat = self.base.peek_force(obs)
+            none = np.zeros(len(obs), dtype=bool)
+            return self._augment(obs, force, d_hat, none, advance=False)
         saved = copy.deepcopy(self.base.__dict__)
         try:
             force, _ = self.base.desired_force(obs)

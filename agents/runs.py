@@ -321,11 +321,13 @@ def load_checkpoint(
     Raises:
         ValueError: none of the candidates loads.
     """
+    from agents.privileged import policy_class_for
+
     for path, steps in candidates:
         try:
             model = load_model(
-                cls, path, env.observation_space, env.action_space,
-                settings=settings, env=env, **load_kwargs,
+                cls, path, env.observation_space, env.action_space, settings=settings,
+                env=env, policy_class=policy_class_for(read_data(path)), **load_kwargs,
             )  # fmt: skip
         except Exception as exc:  # SB3 raises assorted types on a damaged or foreign file
             _warn(f"skipping checkpoint {path} ({first_line(exc)})")

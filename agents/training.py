@@ -55,6 +55,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback,
 from agents import runs
 from agents.kinds import AGENTS, ALGORITHMS, ENV_IDS, INFO_KEY
 from agents.model_files import first_line
+from agents.privileged import AsymmetricPolicy, PrivilegedVecEnv, privileged_mode, widened
 from agents.residual import (
     RESIDUAL_SCALE,
     ResidualPolicy,
@@ -97,6 +98,7 @@ CONFIG_KEYS = {
     "residual_scale",
     "residual",
     "caps",
+    "privileged",
     "selection_tv_ratio",
     "train_scenarios",
     "task",
@@ -112,7 +114,7 @@ CONFIG_KEYS = {
 CONFIG_LIMIT = 2**20  # bytes of a config file: they are about 2 kB
 # Settings of the residual task alone: a from-scratch config that sets one is refused,
 # and the other way round.
-RESIDUAL_ONLY = ("residual_scale", "residual")
+RESIDUAL_ONLY = ("residual_scale", "residual", "privileged")
 SCRATCH_ONLY = ("start_at_hover",)
 
 
@@ -202,6 +204,11 @@ def check_fields(cfg: Any, algo: str, where: str, agent: str | None = None) -> d
         raise ValueError(f"{where}: {', '.join(given)} is not a setting of a {own} agent")
     if own == "residual":
         residual_config(cfg, where)
+        if privileged_mode(cfg.get("privileged"), where) == "critic" and algo != "ppo":
+            raise ValueError(
+                f"{where}: privileged: critic is an asymmetric actor-critic for ppo; "
+                f"{algo}'s critic reads the actor's observation"
+            )
     elif not isinstance(cfg.get("start_at_hover", False), bool):
         raise ValueError(f"{where}: start_at_hover must be true or false")
     try:
@@ -338,7 +345,10 @@ def _with_defaults(cfg: dict[str, Any]) -> dict[str, Any]:
 def space_sizes(cfg: dict[str, Any], where: str = "config") -> tuple[int, int]:
     """Observation and action sizes of the config's task."""
     if cfg.get("agent", "residual") == "residual":
-        return int(residual_config(cfg, where).observation_space().shape[0]), 3
+        space = residual_config(cfg, where).observation_space()
+        if cfg.get("privileged"):
+            space = widened(space)
+        return int(space.shape[0]), 3
     from agents.scratch import scratch_spaces
 
     obs, act = scratch_spaces()
@@ -693,6 +703,8 @@ def _training_env(cfg: dict[str, Any], seed: int) -> NativeVecEnv:
     if cfg["agent"] == "residual":
         shaping = residual_config(cfg)
         env: NativeVecEnv = ResidualVecEnv(n_envs, pool, shaping.scale, task, shaping)
+        if cfg.get("privileged"):
+            env = PrivilegedVecEnv(env.venv)
     else:
         from agents.scratch import ScratchVecEnv
 
@@ -715,6 +727,13 @@ def _model(
 
     cls, venv, tb = algorithm_class(args.algo), VecMonitor(env), str(Path(args.out) / "tb")
     kwargs = sb3_kwargs(cfg, args.algo)
+    policy: Any = "MlpPolicy"
+    if cfg.get("privileged") == "critic":  # the actor reads the agent's observation alone
+        policy = AsymmetricPolicy
+        kwargs["policy_kwargs"] = {
+            **(kwargs["policy_kwargs"] or {}),
+            "actor_inputs": env.actor_inputs,
+        }
     if args.resume:
         model, _, _ = runs.load_checkpoint(
             cls, candidates, kwargs, venv, device="cpu", tensorboard_log=tb
@@ -724,7 +743,7 @@ def _model(
         setattr(model, INFO_KEY, info)
         return model
     try:
-        model = cls("MlpPolicy", venv, seed=args.seed, device="cpu", verbose=0,
+        model = cls(policy, venv, seed=args.seed, device="cpu", verbose=0,
                     tensorboard_log=tb, **kwargs)  # fmt: skip
     except (TypeError, ValueError, AssertionError) as exc:  # what the checks cannot foresee
         where = args.config or f"agents/configs/{default_config_name(args.algo, args.agent)}"
@@ -747,6 +766,8 @@ def _model(
         "base": shaping.base,
         "residual": asdict(shaping),
     }
+    if cfg.get("privileged"):
+        model.residual_config["privileged"] = cfg["privileged"]
     return model
 
 

@@ -130,7 +130,6 @@ def test_a_zero_residual_on_another_base_is_that_base_bit_for_bit(base):
 @pytest.mark.parametrize(
     ("base", "needle"),
     [
-        ("mpc", "residual base 'mpc' has no force law"),
         ("oracle", "residual base 'oracle' is privileged"),
         ("nope", "residual base 'nope': unknown policy 'nope'"),
     ],
@@ -138,6 +137,18 @@ def test_a_zero_residual_on_another_base_is_that_base_bit_for_bit(base):
 def test_a_base_without_a_force_law_or_privileged_is_refused(base, needle):
     with pytest.raises(ValueError, match=needle):
         CableRobotResidualEnv("paper", config={"base": base})
+
+
+def test_a_base_with_neither_a_force_law_nor_a_tension_command_is_refused(monkeypatch):
+    import agents.residual_env
+
+    class Opaque:  # a policy that answers actions and exposes nothing else
+        def predict(self, obs, *args, **kwargs):
+            return np.zeros((len(obs), 4), dtype=np.float32)
+
+    monkeypatch.setattr(agents.residual_env, "make_policy", lambda name, **_: Opaque())
+    with pytest.raises(ValueError, match="residual base 'msmc' has no force law"):
+        CableRobotResidualEnv("paper", config={"base": "msmc"})
 
 
 def _first_forces(monkeypatch, config, action):

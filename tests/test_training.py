@@ -33,7 +33,7 @@ from clitools import ROOT, file_mode
         ({"hyperparameters": {"learning_rate": "fast"}},
          "hyperparameters: learning_rate must be a finite number, got 'fast'"),
         ({"hyperparameters": {"gamma": 5}}, "hyperparameters: gamma must be in [0, 1], got 5"),
-        ({"residual": {"base": "mpc"}}, "residual base 'mpc' has no force law"),
+        ({"privileged": "actor"}, "privileged must be one of critic, teacher, got 'actor'"),
         ({"residual": {"base": "mpc-oracle"}}, "residual base 'mpc-oracle' is privileged"),
         ({"hyperparameters": {"n_epochs": 2.5}}, "n_epochs must be an integer, got 2.5"),
         ({"hyperparameters": {"normalize_advantage": 1}}, "must be true or false, got 1"),
