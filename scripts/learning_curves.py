@@ -8,8 +8,9 @@ Each ``--run LABEL=DIR`` reads the validations ``train.py`` logged into the run'
 TensorBoard files (``eval/train_seeds_rmse_ratio`` and ``eval/train_seeds_tv_ratio``:
 geometric means over the validation episodes, held-out train seeds, of the ratios to
 msmc) and the step ``best.json`` selected; the CSV is rewritten from the runs given
-(run folders are not committed, the CSV is). Without ``--run`` the figure is drawn from
-the CSV alone.
+(run folders are not committed, the CSV is; the rows of labels not given are kept). Without
+``--run`` the figure is drawn from the CSV alone. The agents from scratch (labels
+``ppo``, ``sac``, ``td3``) and the residuals are drawn in separate rows of panels.
 """
 
 from __future__ import annotations
@@ -66,6 +67,12 @@ def write_csv(rows: list[dict[str, object]], path: Path) -> None:
     write_atomic(path, text.getvalue())
 
 
+def group(label: str) -> str:
+    """Which panel a run's curve goes in: the agents from scratch are named by their
+    algorithm, the residuals by anything else."""
+    return "from scratch" if label in ("ppo", "sac", "td3") else "residual"
+
+
 def plot(rows: list[dict[str, str]], out: Path) -> None:
     import matplotlib
 
@@ -74,10 +81,12 @@ def plot(rows: list[dict[str, str]], out: Path) -> None:
 
     from cable_env.bench.files import save_via
 
-    fig = Figure(figsize=(9, 3.6), layout="constrained")
-    axes = fig.subplots(1, 2)
     labels = list(dict.fromkeys(r["label"] for r in rows))
+    groups = [g for g in ("from scratch", "residual") if any(group(x) == g for x in labels)]
+    fig = Figure(figsize=(9, 3.4 * len(groups)), layout="constrained")
+    grid = fig.subplots(len(groups), 2, squeeze=False)
     for i, label in enumerate(labels):
+        axes = grid[groups.index(group(label))]
         mine = [r for r in rows if r["label"] == label]
         steps = [int(r["step"]) / 1e6 for r in mine]
         for ax, key in zip(axes, ("rmse_ratio", "tv_ratio"), strict=True):
@@ -85,11 +94,13 @@ def plot(rows: list[dict[str, str]], out: Path) -> None:
             for r in mine:
                 if r["selected"] == "1":
                     ax.plot([int(r["step"]) / 1e6], [float(r[key])], "*", ms=12, color=f"C{i}")
-    for ax, what in zip(axes, ("RMSE ratio", "tension-variation ratio"), strict=True):
-        ax.axhline(1.0, color="k", lw=0.8, ls="--")
-        ax.set(xlabel="training steps [M]", ylabel=f"validation {what} to msmc", yscale="log")
-        ax.grid(True, which="both", alpha=0.3)
-    axes[0].legend(fontsize=8)
+    for axes, name in zip(grid, groups, strict=True):
+        for ax, what in zip(axes, ("RMSE ratio", "tension-variation ratio"), strict=True):
+            ax.axhline(1.0, color="k", lw=0.8, ls="--")
+            ax.set(xlabel="training steps [M]", ylabel=f"validation {what} to msmc", yscale="log")
+            ax.set_title(name, fontsize=9)
+            ax.grid(True, which="both", alpha=0.3)
+        axes[0].legend(fontsize=8)
     fig.suptitle("validation on held-out train seeds (★ the selected model; dashed: msmc)")
     save_via(out, lambda tmp: fig.savefig(tmp, dpi=110))
     print(f"wrote {out}")
@@ -103,6 +114,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.run:
         rows = []
+        given = {spec.partition("=")[0] for spec in args.run}
+        if args.csv.is_file():  # the curves of runs not given again are kept
+            with open(args.csv, newline="", encoding="utf-8") as f:
+                rows = [r for r in csv.DictReader(f) if r["label"] not in given]
         for spec in args.run:
             label, sep, folder = spec.partition("=")
             if not sep or not label or not folder:
