@@ -30,11 +30,13 @@ __all__ = [
     "ALGORITHMS",
     "ENV_IDS",
     "INFO_KEY",
+    "RESIDUAL_ROWS",
     "check_model_kind",
     "model_algorithm",
     "model_provenance",
     "policy_of",
     "saved_agent",
+    "saved_base",
 ]
 
 ALGORITHMS = ("sac", "td3", "ppo")  # the SB3 algorithms train.py trains
@@ -48,21 +50,36 @@ def model_algorithm(path: str | Path) -> str:
     data = read_data(path)
     if not isinstance(data, dict) or not isinstance(data.get("policy_class", {}), dict):
         raise ValueError(f"{path}: malformed model: its 'data' entry has no policy_class table")
-    info = data.get(INFO_KEY)
-    if isinstance(info, dict) and info.get("algo") in ALGORITHMS:  # the record train.py writes
-        return str(info["algo"])
     module = str(data.get("policy_class", {}).get("__module__", ""))
     for algo in ALGORITHMS:
         if f".{algo}." in module or module.endswith(f".{algo}"):
             return algo
-    if "ActorCriticPolicy" in str(data.get("policy_class", {})):
-        return "ppo"
+    if any(
+        k in str(data.get("policy_class", {})) for k in ("ActorCriticPolicy", "AsymmetricPolicy")
+    ):
+        return "ppo"  # SB3's own class, or the asymmetric critic's (agents.privileged)
     raise ValueError(f"{path}: cannot tell which algorithm saved this model")
 
 
-def policy_of(agent: str, algo: str) -> str:
-    """The registered policy that scores an ``agent`` model of algorithm ``algo``."""
-    return "residual" if agent == "residual" else algo
+RESIDUAL_ROWS = {"mpc": "residual-mpc"}  # residual bases with a leaderboard row of their own
+
+
+def policy_of(agent: str, algo: str, base: str | None = None) -> str:
+    """The registered policy that scores an ``agent`` model of algorithm ``algo``.
+
+    A residual is ``residual`` whatever its base law, except on a base of
+    :data:`RESIDUAL_ROWS` (``mpc``: ``residual-mpc``), which has a row of its own.
+    """
+    if agent == "residual":
+        return RESIDUAL_ROWS.get(base or "msmc", "residual")
+    return algo
+
+
+def saved_base(path: str | Path) -> str:
+    """The base law a residual model was trained on (``msmc`` if it does not say)."""
+    saved = read_data(path).get("residual_config")
+    base = saved.get("base") if isinstance(saved, Mapping) else None
+    return base if isinstance(base, str) and base else "msmc"
 
 
 def saved_agent(path: str | Path) -> dict[str, Any]:
@@ -101,9 +118,10 @@ def check_model_kind(path: str | Path, policy: str) -> dict[str, Any]:
     if not path.is_file():
         raise ValueError(f"model file not found: {path}")
     info = saved_agent(path)
-    owner = policy_of(info["agent"], info["algo"])
+    base = saved_base(path) if info["agent"] == "residual" else None
+    owner = policy_of(info["agent"], info["algo"], base)
     if owner != policy:
-        what = "a residual" if info["agent"] == "residual" else "a from-scratch"
+        what = f"a residual (on {base})" if base else "a from-scratch"
         raise ValueError(
             f"{path} holds {what} {info['algo']} agent, scored as --policy {owner}, "
             f"not --policy {policy}"

@@ -22,7 +22,13 @@ from typing import Any
 import numpy as np
 import yaml
 
-from agents.kinds import ALGORITHMS, check_model_kind, model_algorithm, model_provenance
+from agents.kinds import (
+    ALGORITHMS,
+    RESIDUAL_ROWS,
+    check_model_kind,
+    model_algorithm,
+    model_provenance,
+)
 from agents.model_files import ARCHIVE_LIMIT, TRUST_HINT, first_line
 from cable_env.bench.policies import PolicySpec
 from cable_env.inputs import read_text
@@ -158,7 +164,13 @@ def load_zoo_residual(
 
 
 def load_residual(
-    params: PlantParams, dt: float, *, model: str | Path, trust_pickle: bool = False, **_: Any
+    params: PlantParams,
+    dt: float,
+    *,
+    model: str | Path,
+    trust_pickle: bool = False,
+    policy: str = "residual",
+    **_: Any,
 ) -> Any:
     """The residual agent in ``model`` (a ``train.py`` model or an RL Zoo run's) for a plant.
 
@@ -169,16 +181,21 @@ def load_residual(
         return load_zoo_residual(model, params, dt, trust_pickle)
     from agents.residual import load_residual_policy
 
-    info = check_model_kind(model, "residual")
-    policy = load_residual_policy(model, params, dt, trust_pickle=trust_pickle)
-    policy.provenance = {**model_provenance(model, info), "base": policy.config.base}
-    return policy
+    info = check_model_kind(model, policy)
+    agent = load_residual_policy(model, params, dt, trust_pickle=trust_pickle)
+    agent.name = policy
+    agent.provenance = {**model_provenance(model, info), "base": agent.config.base}
+    return agent
 
 
-def check_residual_model(model: str | Path) -> None:
-    """Refuse a file that is not a residual agent's model (an RL Zoo run's is one)."""
+def check_residual_model(model: str | Path, policy: str = "residual") -> None:
+    """Refuse a file that is not a model of the residual ``policy`` (``residual``, on any
+    base but those with a row of their own; ``residual-mpc``). An RL Zoo run's model is a
+    ``residual`` one."""
     if zoo_run_folder(model) is None:
-        check_model_kind(model, "residual")
+        check_model_kind(model, policy)
+    elif policy != "residual":
+        raise ValueError(f"{model}: an RL Zoo run's residual is scored as --policy residual")
 
 
 def load_scratch(
@@ -209,6 +226,13 @@ def registered_policies() -> dict[str, PolicySpec]:
             check_model=check_residual_model,
         )
     }
+    for base, name in RESIDUAL_ROWS.items():
+        specs[name] = PolicySpec(
+            build=functools.partial(load_residual, policy=name),
+            description=f"residual RL agent on top of {base} (SB3 PPO, SAC or TD3; needs --model)",
+            needs_model=True,
+            check_model=functools.partial(check_residual_model, policy=name),
+        )
     for algo in sorted(ALGORITHMS):
         specs[algo] = PolicySpec(
             build=functools.partial(load_scratch, algo=algo),

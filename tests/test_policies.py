@@ -54,7 +54,7 @@ def test_the_builtins_are_registered_in_their_order_with_their_flags():
     from baselines.registry import PAPER_GAINS, POLICIES
     from cable_env.sim.params import PlantParams
 
-    learned = ["residual", "ppo", "sac", "td3"]  # the residual, then the from-scratch agents
+    learned = ["residual", "residual-mpc", "ppo", "sac", "td3"]  # residuals, then from scratch
     assert policies.policy_names() == [*POLICIES, *learned]
     assert policies.learned_names() == learned
     assert policies.preset_names("paper") == list(PAPER_GAINS)
@@ -71,9 +71,8 @@ def test_make_policy_refuses_what_does_not_go_together():
     plant = PlantParams()
     with pytest.raises(ValueError, match=r"unknown policy 'nosuch'; available: msmc, "):
         make_policy("nosuch", plant, plant.dt)
-    with pytest.raises(
-        ValueError, match=r"--model is for learned policies \(residual, ppo, sac, td3\), not 'pid'"
-    ):
+    learned = r"\(residual, residual-mpc, ppo, sac, td3\)"
+    with pytest.raises(ValueError, match=rf"--model is for learned policies {learned}, not 'pid'"):
         make_policy("pid", plant, plant.dt, model="m.zip")
     with pytest.raises(ValueError, match="policy 'residual' needs --model PATH"):
         make_policy("residual", plant, plant.dt)

@@ -199,3 +199,19 @@ def test_a_residual_on_mpc_adds_its_force_to_mpcs_command():
     added = np.einsum("nij,nj->ni", w, tensions - base_cmd)
     assert np.allclose(added[0], core.scale * np.array([1.0, -1.0, 0.5]), atol=1e-3)
     assert np.allclose(added[1], 0.0, atol=1e-3)  # float32 actions round at 1e-6 N
+
+
+def test_a_residual_on_mpc_is_its_own_learned_row(tmp_path):
+    from cable_env.bench.policies import assign_models, make_policy
+
+    config = _config(tmp_path / "mpc.yaml", residual={"base": "mpc"})
+    train(TrainArgs("ppo", 128, 0, tmp_path / "run", config=config, progress=False))
+    model = tmp_path / "run" / "best_model.zip"
+    shipped = Path(__file__).resolve().parent.parent / "leaderboard" / "residual_ppo.zip"
+    owners = assign_models([str(model), str(shipped)])
+    assert owners == {"residual-mpc": str(model), "residual": str(shipped)}
+    with pytest.raises(ValueError, match=r"on mpc\) ppo agent, scored as --policy residual-mpc"):
+        make_policy("residual", PLANT, PLANT.dt, model=str(model))
+    policy = make_policy("residual-mpc", PLANT, PLANT.dt, model=str(model))
+    assert policy.config.base == "mpc" and policy.provenance["base"] == "mpc"
+    assert policy.name == "residual-mpc"

@@ -133,7 +133,7 @@ def test_the_evaluator_scores_a_scratch_model_as_its_own_rollout(scratch_run, tm
 
 def test_a_model_given_to_the_wrong_policy_is_one_error_line(scratch_run, capsys):
     cases = (
-        ("ppo", SHIPPED_RESIDUAL, "holds a residual ppo agent, scored as --policy residual"),
+        ("ppo", SHIPPED_RESIDUAL, "holds a residual (on msmc) ppo agent, scored as --policy"),
         ("residual", scratch_run["ppo"], "holds a from-scratch ppo agent, scored as --policy ppo"),
         ("sac", scratch_run["ppo"], "scored as --policy ppo, not --policy sac"),
         ("ppo", scratch_run["sac"], "holds a from-scratch sac agent, scored as --policy sac"),
