@@ -3,18 +3,31 @@
 python scripts/residual_pareto.py [docs/residual_variants.csv] [docs/residual_pareto.png]
 
 The CSV holds, per variant, the ratios measured with the shared evaluator (tracking track
-of the test split, geometric means over (scenario, seed)); the choice among variants was
-made on the validation columns (train split) alone. The target box of the residual task
-(RMSE ratio ≤ 0.75, TV ratio ≤ 1.1) is drawn.
+of the test split, geometric means over (scenario, seed): ``scripts/test_ratios.py``);
+the choice among variants was made on the validation columns (train split) alone. A
+variant's ``base`` column is the law its residual corrects (``msmc`` when empty). Drawn:
+``msmc`` and ``mpc`` themselves, the target box of the residual on msmc (RMSE ratio ≤
+0.70 at TV ratio ≤ 1.05), and the front of everything tried (the variants no other one
+beats on both ratios).
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+TARGET = (0.70, 1.05)  # RMSE ratio, TV ratio: docs/design.md §11
+
+
+def front(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """The points no other point is at least as good as on both ratios and better on one."""
+    return sorted(
+        p for p in points
+        if not any(q != p and q[0] <= p[0] and q[1] <= p[1] for q in points)
+    )  # fmt: skip
 
 
 def main(
@@ -30,24 +43,34 @@ def main(
     from cable_env.bench.files import save_via
 
     with open(table, newline="", encoding="utf-8") as f:
-        rows = list(csv.DictReader(f))
-    fig = Figure(figsize=(6.5, 4.5), layout="constrained")
+        rows = [r for r in csv.DictReader(f) if r["test_rmse_ratio"]]
+    board = json.loads((ROOT / "leaderboard" / "leaderboard.json").read_text("utf-8"))
+    mpc = board["policies"]["mpc"]["tracks"]["tracking"]
+    fig = Figure(figsize=(7.5, 5), layout="constrained")
     ax = fig.add_subplot()
-    ax.add_patch(Rectangle((0.5, 0.9), 0.25, 0.2, alpha=0.15, color="g"))
+    ax.add_patch(Rectangle((0.0, 0.0), *TARGET, alpha=0.12, color="g", label="target (on msmc)"))
     ax.plot([1.0], [1.0], "ks", label="msmc")
+    ax.plot([mpc["rmse_ratio_gmean"]], [mpc["tv_ratio_gmean"]], "kD", label="mpc")
+    points = []
     for r in rows:
-        final = r["variant"].startswith("final")
         x, y = float(r["test_rmse_ratio"]), float(r["test_tv_ratio"])
-        ax.plot([x], [y], "o" if final else "^", color="C0" if final else "C1")
-        ax.annotate(r["variant"], (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
+        on_mpc = r.get("base") == "mpc"
+        shipped = r["variant"].startswith("final") or r["variant"].startswith("mpc seed")
+        marker = ("s" if on_mpc else "o") if shipped else "^"
+        ax.plot([x], [y], marker, color="C2" if on_mpc else ("C0" if shipped else "C1"), ms=5)
+        ax.annotate(r["variant"], (x, y), fontsize=6, xytext=(3, 2), textcoords="offset points")
+        points.append((x, y))
+    edge = front(points)
+    ax.plot(*zip(*edge, strict=True), "k:", lw=0.8, label="front of the variants")
     ax.set(
         xlabel="RMSE ratio to msmc (test, tracking track)",
         ylabel="tension-variation ratio to msmc",
-        title="residual PPO variants (green: the target)",
-        xlim=(0.5, 1.05),
-        ylim=(0.9, 1.2),
+        title="residual variants (blue: shipped seeds on msmc, green: on mpc, orange: tried)",
+        xlim=(0.35, max(1.2, max(p[0] for p in points) + 0.05)),
+        ylim=(0.95, max(1.2, max(p[1] for p in points) + 0.03)),
     )
-    ax.legend(fontsize=8)
+    ax.title.set_fontsize(9)
+    ax.legend(fontsize=7, loc="upper right")
     save_via(out, lambda tmp: fig.savefig(tmp, dpi=110))
     print(f"wrote {out}")
 

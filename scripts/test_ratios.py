@@ -42,8 +42,9 @@ def evaluate(model: Path, board: dict, policy: str) -> dict:
     if not out.is_file():
         names = board["policies"]["msmc"]["tracks"]["tracking"]["scenarios"]
         seeds = [str(s) for s in board["scenarios"][names[0]]["seeds"]]
-        command = [sys.executable, str(ROOT / "evaluate.py"), "--policy", policy, "--model",
-                   str(model), "--scenario", *names, "--seeds", *seeds, "--json", str(out)]  # fmt: skip
+        command = [sys.executable, str(ROOT / "evaluate.py"), "--policy", policy,
+                   "--model", str(model), "--scenario", *names, "--seeds", *seeds,
+                   "--json", str(out)]  # fmt: skip
         subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
     return json.loads(out.read_text("utf-8"))
 

@@ -34,10 +34,10 @@ hyperparameters:
   ent_coef: auto_0.01
   use_sde: true
   sde_sample_freq: 4
-eval_freq: 100000
+eval_freq: 50000
 eval_seeds: [10000, 10001, 10002]
 eval_scenarios: [base-wind, dryden-figure8, dryden-gusty, dryden-light, gust-train,
                  helix-breeze, kaimal, random-gusts]
 selection_tv_ratio: 1.1
-checkpoint_freq: 100000
+checkpoint_freq: 50000
 torch_threads: 1

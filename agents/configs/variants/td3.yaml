@@ -33,10 +33,10 @@ hyperparameters:
   gradient_steps: 2
   policy_delay: 2
   action_noise_std: 0.1
-eval_freq: 100000
+eval_freq: 50000
 eval_seeds: [10000, 10001, 10002]
 eval_scenarios: [base-wind, dryden-figure8, dryden-gusty, dryden-light, gust-train,
                  helix-breeze, kaimal, random-gusts]
 selection_tv_ratio: 1.1
-checkpoint_freq: 100000
+checkpoint_freq: 50000
 torch_threads: 1
