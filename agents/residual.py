@@ -112,13 +112,20 @@ def zero_last_layer(model: Any, log_std: float = -1.5) -> None:
     """Make an SB3 SAC/TD3/PPO policy output exactly zero: the agent starts as MSMC.
 
     SAC's log-std head gets zero weights and bias ``log_std`` (exploration std e^-1.5 ≈
-    0.22 of the action range) instead of SB3's default of about 1.
+    0.22 of the action range) instead of SB3's default of about 1; with gSDE
+    (``use_sde``) its exploration matrix keeps SB3's start (``log_std_init``).
     """
     import torch
     from stable_baselines3 import PPO, SAC, TD3
 
     with torch.no_grad():
-        if isinstance(model, SAC):
+        if isinstance(model, SAC) and model.actor.use_sde:
+            # gSDE: mu is Linear + Hardtanh; log_std, the exploration matrix's, is a
+            # parameter SB3 starts at policy_kwargs' log_std_init, left as it is
+            mu = [m for m in model.actor.mu.modules() if isinstance(m, torch.nn.Linear)][-1]
+            mu.weight.zero_()
+            mu.bias.zero_()
+        elif isinstance(model, SAC):
             for layer in (model.actor.mu, model.actor.log_std):
                 layer.weight.zero_()
                 layer.bias.zero_()

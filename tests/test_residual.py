@@ -628,6 +628,23 @@ def test_zero_last_layer_zeroes_each_algorithms_output_head():
         R.zero_last_layer("sac")
 
 
+def test_zero_last_layer_starts_sac_and_ppo_with_gsde_at_the_base_law():
+    from stable_baselines3 import PPO, SAC
+
+    env = R.ResidualVecEnv(1, ["paper"])
+    kwargs = {"seed": 0, "device": "cpu", "use_sde": True}  # SB3 edits policy_kwargs in place
+    for model in (SAC("MlpPolicy", env, buffer_size=10, policy_kwargs={"net_arch": [4]}, **kwargs),
+                  PPO("MlpPolicy", env, n_steps=8, batch_size=8, policy_kwargs={"net_arch": [4]},
+                      **kwargs)):  # fmt: skip
+        before = model.policy.log_std.detach().clone() if isinstance(model, PPO) else None
+        R.zero_last_layer(model)
+        obs = np.random.default_rng(0).normal(size=(5, *env.observation_space.shape))
+        action, _ = model.predict(obs.astype(np.float32), deterministic=True)
+        assert not np.abs(action).sum()  # the base law, exactly
+        if before is not None:  # the exploration matrix keeps SB3's start
+            assert model.policy.log_std.detach().equal(before)
+
+
 class Constant:
     """A model whose deterministic action is fixed; it records what it saw."""
 
