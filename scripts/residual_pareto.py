@@ -7,8 +7,8 @@ of the test split, geometric means over (scenario, seed): ``scripts/test_ratios.
 the choice among variants was made on the validation columns (train split) alone. A
 variant's ``base`` column is the law its residual corrects (``msmc`` when empty). Drawn:
 ``msmc`` and ``mpc`` themselves, the target box of the residual on msmc (RMSE ratio ≤
-0.70 at TV ratio ≤ 1.05), and the front of everything tried (the variants no other one
-beats on both ratios).
+0.70 at TV ratio ≤ 1.05), and the front of everything tried on msmc (the variants no
+other one beats on both ratios).
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 TARGET = (0.70, 1.05)  # RMSE ratio, TV ratio: docs/design.md §11
+LIMITS = (1.05, 1.2)  # the chart's; variants beyond are listed in a corner
 
 
 def front(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
@@ -51,23 +52,30 @@ def main(
     ax.add_patch(Rectangle((0.0, 0.0), *TARGET, alpha=0.12, color="g", label="target (on msmc)"))
     ax.plot([1.0], [1.0], "ks", label="msmc")
     ax.plot([mpc["rmse_ratio_gmean"]], [mpc["tv_ratio_gmean"]], "kD", label="mpc")
-    points = []
+    points, off = [], []
     for r in rows:
         x, y = float(r["test_rmse_ratio"]), float(r["test_tv_ratio"])
+        if r.get("base", "msmc") in ("", "msmc"):
+            points.append((x, y))
+        if x > LIMITS[0] or y > LIMITS[1]:
+            off.append(f"{r['variant']}: {x:.2f} / {y:.2f}")
+            continue
         on_mpc = r.get("base") == "mpc"
         shipped = r["variant"].startswith("final") or r["variant"].startswith("mpc seed")
         marker = ("s" if on_mpc else "o") if shipped else "^"
         ax.plot([x], [y], marker, color="C2" if on_mpc else ("C0" if shipped else "C1"), ms=5)
         ax.annotate(r["variant"], (x, y), fontsize=6, xytext=(3, 2), textcoords="offset points")
-        points.append((x, y))
     edge = front(points)
-    ax.plot(*zip(*edge, strict=True), "k:", lw=0.8, label="front of the variants")
+    if off:
+        ax.text(0.98, 0.02, "off the chart (RMSE / TV):\n" + "\n".join(off), fontsize=6,
+                ha="right", va="bottom", transform=ax.transAxes)  # fmt: skip
+    ax.plot(*zip(*edge, strict=True), "k:", lw=0.8, label="front of the variants on msmc")
     ax.set(
         xlabel="RMSE ratio to msmc (test, tracking track)",
         ylabel="tension-variation ratio to msmc",
         title="residual variants (blue: shipped seeds on msmc, green: on mpc, orange: tried)",
-        xlim=(0.35, max(1.2, max(p[0] for p in points) + 0.05)),
-        ylim=(0.95, max(1.2, max(p[1] for p in points) + 0.03)),
+        xlim=(0.35, LIMITS[0]),
+        ylim=(0.95, LIMITS[1]),
     )
     ax.title.set_fontsize(9)
     ax.legend(fontsize=7, loc="upper right")
