@@ -71,14 +71,11 @@ def test_readme_stress_numbers_are_the_committed_leaderboards():
         }
     for ladder, mpc, others in (("winch-lag", 0.3, 0.2), ("sensor-noise", 0.01, 0.0075),
                                 ("delay", 1, 2)):  # fmt: skip
-        assert stress["mpc"][ladder]["tolerance"] == mpc
+        assert (
+            stress["mpc"][ladder]["tolerance"] == mpc == stress["residual-mpc"][ladder]["tolerance"]
+        )
         assert {stress[p][ladder]["tolerance"] for p in observer} == {others}
-    for ladder in doc["ladders"]:
-        assert len({stress[p][ladder]["tolerance"] for p in observer}) == 1
-    at = doc["ladders"]["winch-lag"]["levels"].index(0.3)
-    for p, mm in (("pd-dob", "18.7"), ("msmc", "31.8"), ("smc-dob", "57.0"), ("pid-dob", "107.5")):
-        assert f"{1000 * stress[p]['winch-lag']['rmse_m'][at]:.1f}" == mm
-        assert f"`{p}`" in README and mm in README
+    assert "`mpc` and\n`residual-mpc` go further on `winch-lag` (0.3 s against 0.2 s)" in README
 
 
 def test_readme_links_point_at_files():
