@@ -91,7 +91,10 @@ def _mean_action(policy: Any, obs: Any) -> Any:
 def _teacher(folder: Path) -> tuple[dict[str, Any], Any, Path]:
     """The teacher run's config and model (its best), checked to be a PPO teacher."""
     path = folder / "config.yaml"
-    cfg = yaml.safe_load(read_text(path, "teacher config", 2**20))
+    try:
+        cfg = yaml.safe_load(read_text(path, "teacher config", 2**20))
+    except yaml.YAMLError as exc:
+        raise ValueError(f"{path}: invalid YAML ({str(exc).splitlines()[0]})") from None
     if not isinstance(cfg, dict) or cfg.get("privileged") != "teacher" or cfg.get("algo") != "ppo":
         raise ValueError(f"{path}: not the run of a PPO teacher (privileged: teacher)")
     model_path = folder / "best_model.zip"

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from clitools import ROOT
 from conftest import TINY_HYPERPARAMETERS, TINY_TRAINING
 
 from agents.distill import DistillArgs, distill
@@ -130,6 +131,23 @@ def test_a_teacher_reads_the_plant_info_and_is_not_deployable(privileged_runs):
     assert teacher.privileged  # the evaluator hands it the plant's info
     result = rollout(teacher, "base-wind", [0])
     assert result.metrics[0]["failure_rate"] == 0
+
+
+def test_distilling_a_run_that_is_no_teacher_is_one_error_line(privileged_runs, tmp_path, capsys):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("distill_cli", ROOT / "scripts" / "distill.py")
+    cli = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cli)
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "config.yaml").write_text("algo: [ppo\n", encoding="utf-8")
+    for folder, needle in ((privileged_runs["critic"], "not the run of a PPO teacher"),
+                           (broken, "invalid YAML")):  # fmt: skip
+        assert cli.main(["--teacher", str(folder), "--out", str(tmp_path / "out")]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and needle in err, err
+    assert not (tmp_path / "out").exists()  # refused before anything was written
 
 
 def test_distillation_fits_the_student_to_the_teacher(privileged_runs, tmp_path):
