@@ -82,7 +82,3 @@ class TensionCommandBase:
     @property
     def last_feasible(self) -> np.ndarray:
         return np.asarray(self.policy.last_feasible, dtype=bool) & self._feasible
-
-    def hold(self, ended: np.ndarray) -> None:
-        if hasattr(self.policy, "hold"):
-            self.policy.hold(ended)

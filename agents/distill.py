@@ -35,7 +35,6 @@ import numpy as np
 import yaml
 
 from agents.kinds import INFO_KEY, saved_agent
-from agents.model_files import read_data
 from agents.privileged import PrivilegedVecEnv, widened
 from agents.residual import ResidualVecEnv, load_sb3_model, zero_last_layer
 from agents.residual_env import residual_action_space
@@ -203,5 +202,4 @@ def distill(args: DistillArgs) -> Path:
             write_atomic(out / "history.json", json.dumps(history, indent=2) + "\n")
             print(json.dumps(entry), flush=True)
         env.close()
-    read_data(out / "student.zip")  # written and readable
     return out

@@ -19,7 +19,6 @@ the evaluator hands only to policies that declare themselves privileged.
 
 from __future__ import annotations
 
-import time
 from typing import Any
 
 import numpy as np
@@ -76,7 +75,7 @@ def privileged_features(info: dict[str, Any]) -> np.ndarray:
 
 
 def widened(space: spaces.Box) -> spaces.Box:
-    """``space`` with the privileged columns appended (bounds ±10, as the extra terms)."""
+    """``space`` with the privileged columns appended, bounded at ±20 (clipped ones: ±10)."""
     high = np.concatenate([space.high, np.full(PRIVILEGED_SIZE, 2 * EXTRA_LIMIT)])
     return spaces.Box(-high.astype(np.float32), high.astype(np.float32), dtype=np.float32)
 
@@ -91,25 +90,8 @@ class PrivilegedVecEnv(NativeVecEnv):
         self.actor_inputs = int(venv.single_observation_space.shape[0])
         self.observation_space = widened(venv.single_observation_space)
 
-    def reset(self) -> np.ndarray:
-        seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
-        obs, info = self.venv.reset(seed=seeds)
-        self._reset_seeds()
+    def observation(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         return np.concatenate([obs, privileged_features(info)], axis=1)
-
-    def step_wait(self):
-        t0 = time.perf_counter()
-        obs, rewards, terminated, truncated, info = self.venv.step(self._actions)
-        done = terminated | truncated
-        obs = np.concatenate([obs, privileged_features(info)], axis=1)
-        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        if done.any():
-            final = privileged_features(info["final_info"])
-            for i in np.flatnonzero(done):
-                infos[i]["terminal_observation"] = np.concatenate([info["final_obs"][i], final[i]])
-                infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
-        self.env_time += time.perf_counter() - t0
-        return obs, np.asarray(rewards, dtype=np.float32), done, infos
 
 
 class SplitExtractor(nn.Module):

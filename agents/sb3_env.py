@@ -39,8 +39,13 @@ class NativeVecEnv(VecEnv):
 
     def reset(self) -> np.ndarray:
         seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
-        obs, _ = self.venv.reset(seed=seeds)
+        obs, info = self.venv.reset(seed=seeds)
         self._reset_seeds()
+        return self.observation(obs, info)
+
+    def observation(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        """What the agent sees of the native env's ``obs`` with its ``info`` (N rows): the
+        observation itself; a subclass may add to it (:mod:`agents.privileged`)."""
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
@@ -50,9 +55,11 @@ class NativeVecEnv(VecEnv):
         t0 = time.perf_counter()
         obs, rewards, terminated, truncated, info = self.venv.step(self._actions)
         done = terminated | truncated
+        obs = self.observation(obs, info)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        final = self.observation(info["final_obs"], info["final_info"]) if done.any() else None
         for i in np.flatnonzero(done):
-            infos[i]["terminal_observation"] = info["final_obs"][i]
+            infos[i]["terminal_observation"] = final[i]
             infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
         self.env_time += time.perf_counter() - t0
         return obs, np.asarray(rewards, dtype=np.float32), done, infos

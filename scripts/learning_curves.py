@@ -70,7 +70,9 @@ def write_csv(rows: list[dict[str, object]], path: Path) -> None:
 def group(label: str) -> str:
     """Which panel a run's curve goes in: the agents from scratch are named by their
     algorithm, the residuals by anything else."""
-    return "from scratch" if label in ("ppo", "sac", "td3") else "residual"
+    from agents.kinds import ALGORITHMS
+
+    return "from scratch" if label in ALGORITHMS else "residual"
 
 
 def plot(rows: list[dict[str, str]], out: Path) -> None:
