@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["cholesky_solve", "condense", "condense_into"]
+__all__ = ["condense", "condense_into"]
 
 
 @njit(cache=True, fastmath=True)
@@ -115,43 +115,6 @@ def condense_into(a, b, c, x0, q, hess, grad, free, mirror=True):
 def _condense(a, b, c, x0, q, hess, grad, free):
     for i in range(b.shape[0]):
         condense_into(a[i], b[i], c[i], x0[i], q[i], hess[i], grad[i], free[i])
-
-
-@njit(cache=True, fastmath=True)
-def cholesky_solve(hess, grad, factor, z):
-    """z = −hess⁻¹ grad by a Cholesky factorisation; False (z untouched) unless hess is
-    positive definite.
-
-    The unconstrained minimiser of ½ zᵀ H z + gᵀ z: where it lies inside the box of a
-    box-constrained QP, it is that QP's solution (the KKT conditions hold with every
-    multiplier zero), so :class:`baselines.mpc.MPC` calls its QP solver only for the
-    robots whose minimiser leaves the box. ``factor`` is scratch, (n, n).
-    """
-    n = hess.shape[0]
-    for j in range(n):
-        d = hess[j, j]
-        for k in range(j):
-            d -= factor[j, k] * factor[j, k]
-        if not d > 0.0:
-            return False
-        d = np.sqrt(d)
-        factor[j, j] = d
-        for i in range(j + 1, n):
-            acc = hess[i, j]
-            for k in range(j):
-                acc -= factor[i, k] * factor[j, k]
-            factor[i, j] = acc / d
-    for i in range(n):  # L y = −g
-        acc = -grad[i]
-        for k in range(i):
-            acc -= factor[i, k] * z[k]
-        z[i] = acc / factor[i, i]
-    for i in range(n - 1, -1, -1):  # Lᵀ z = y
-        acc = z[i]
-        for k in range(i + 1, n):
-            acc -= factor[k, i] * z[k]
-        z[i] = acc / factor[i, i]
-    return True
 
 
 def condense(

@@ -52,9 +52,10 @@ constraints only,
 the same QP as the sparse one in (x, u) (R, the rate and reference-tension weights, is
 built once per batch). One compiled call, parallel over the robots, does every step's
 arithmetic: the structure matrices and the reference allocation along the horizon, the
-stages, the condensing, and the QP's unconstrained minimiser (a Cholesky solve). Where
-that minimiser lies inside the box it is the QP's solution (the KKT conditions hold
-with every multiplier zero), and it is sent; the other robots' QPs go to a library
+stages, and the QP's unconstrained minimiser, by the Riccati recursion of the stages
+(:mod:`baselines.riccati`: O(H), no condensing). Where that minimiser lies inside the
+box it is the QP's solution (the KKT conditions hold with every multiplier zero), and it
+is sent; only the other robots' QPs are condensed, and they go to a library
 solver (:mod:`baselines.box_qp`; ``solver="daqp"`` by default, the fastest of the
 candidates compared in ``docs/mpc.md``; ``"proxqp"``, ``"piqp"`` and ``"osqp"``, one
 block-diagonal problem over the batch, give the same answer to tolerance), warm-started
@@ -101,18 +102,18 @@ from typing import Any
 import numpy as np
 from numba import njit, prange
 
-from baselines.condensing import cholesky_solve, condense_into
+from baselines.condensing import condense_into
 from baselines.estimator import KalmanFilter
 from baselines.observer import DisturbanceObserver
 from baselines.oracle import PlantArrays, non_cable_force, read_info
 from baselines.policy import decode_batch
+from baselines.riccati import NU, NX, lq_minimiser
 from cable_env.sim.allocation import WORK_SIZE, allocate_one
 from cable_env.sim.layout import P_PULLEYS
 from cable_env.sim.params import PlantParams
 
 __all__ = ["MPC", "lag_coefficients"]
 
-NX, NU = 10, 4  # state (q, q̇, T) and input (T_cmd) sizes
 # The QP holds positions in mm and velocities in mm/s: with tensions in N every variable
 # is of order one: a well-conditioned condensed Hessian, and few iterations for the
 # first-order solvers (OSQP, ProxQP).
@@ -320,6 +321,7 @@ class MPC:
         rate, ref = w["rate_weight"][:, None, None], w["tension_weight"][:, None, None]
         self._r = 2 * ref * eye + 2 * rate * (twice * eye - off)
         self._w_rate = w["rate_weight"][:, None, None]
+        self._w_ref = w["tension_weight"]
         self._lag = np.array([lag_coefficients(t, self.dt) for t in plant.tau[:, 0]])  # (N, 3)
         eps, max_iter = self.settings["eps"], self.settings["max_iter"]
         self.qp = SOLVERS[self.solver](n, NU * h, NU, eps, max_iter)
@@ -429,7 +431,7 @@ class MPC:
             q, v, tens, q_ref, v_ref, a_ref, pos, lin_v, wind, d_hat, plant
         )
         self.last_plan = z.reshape(n, h, NU) + t_ref  # the planned commands, N
-        self.last_prediction = free[:, 1] + np.einsum("nij,nj->ni", self._b0, z[:, :NU])
+        self.last_prediction = free + np.einsum("nij,nj->ni", self._b0, z[:, :NU])
         cmd = self.last_plan[:, 0]
         self.solver_failures += ~solved | np.isnan(cmd[:, 0])
         # last_feasible: MPC's own command needed no clipping beyond the solver's tolerance
@@ -457,17 +459,17 @@ class MPC:
         deviations from the reference (δx = x − (q_d, q̇_d, T_ref), δu = u − T_ref: mm,
         mm/s and N keep every variable small; the affine term of stage k is the model's
         step from the reference minus the next reference point, zero for a dynamically
-        consistent reference), condenses them, adds the input weights and tries the
-        unconstrained minimiser; the QP solver is then called for the robots whose
-        minimiser leaves the box only. ``self._w0`` and ``self._b0`` keep W and B of the
-        first stage.
+        consistent reference) and finds their unconstrained minimiser by the Riccati
+        recursion (:mod:`baselines.riccati`); only the robots whose minimiser leaves the
+        box get the condensed QP (the input weights added), and the solver. ``free`` is
+        x_1 with δu_0 = 0. ``self._w0`` and ``self._b0`` keep W and B of the first stage.
         """
         n, h = len(q), self.horizon
         size = NU * h
         if self._work is None or self._work[0].shape[0] != n:
             self._work = (
                 np.zeros((n, h, NX, NX)), np.zeros((n, h, NX, NU)), np.zeros((n, h, NX)),
-                np.empty((n, size, size)), np.empty((n, size)), np.empty((n, h + 1, NX)),
+                np.empty((n, size, size)), np.empty((n, size)), np.empty((n, NX)),
                 np.empty((n, size)), np.zeros(n, dtype=np.bool_), np.empty((n, h, 3, 4)),
                 np.empty((n, h, NU)), np.zeros(n, dtype=np.bool_), np.empty((n, NX)),
                 np.empty((n, size)), np.empty((n, size)),
@@ -484,7 +486,7 @@ class MPC:
             wind, lin_v, d_hat, plant.drag_gain[:, 0], plant.damping[:, 0], plant.extra_force,
             plant.weight[:, 2], q_ref, v_ref, a_ref, q, v, tens,
             plant.mass[:, 0], self._lag, self.dt, self._q, self._r, self._w_rate[:, 0, 0],
-            self.prev_cmd, self.check_unconstrained, active, batch_solver,
+            self._w_ref, self.prev_cmd, self.check_unconstrained, active, batch_solver,
             damp, affine, f_ref, w_mat, t_ref, feasible0, a_mat, b_mat, c, x0, hess, grad,
             free, lo_d, hi_d, z, inside,
         )  # fmt: skip
@@ -512,23 +514,24 @@ class MPC:
 
 @njit(cache=True, parallel=True)
 def _qp_kernel(pos, rows, tmin, tmax, privileged, wind, lin_v, d_hat, kd, c_v, f_ext, weight,
-               q_ref, v_ref, a_ref, q, v, tens, mass, lag, dt, qdiag, r, w_rate, prev_cmd,
+               q_ref, v_ref, a_ref, q, v, tens, mass, lag, dt, qdiag, r, w_rate, w_ref, prev_cmd,
                try_free, active, mirror_all, damp, affine, f_ref, w_mat, t_ref, feasible0,
                a_mat, b_mat, c, x0, hess, grad, free, lo, hi, z, inside):  # fmt: skip
     """Per robot: the disturbance terms, W and T_ref along the horizon, the stages, the
-    condensing, the input weights and the unconstrained minimiser (see ``MPC._qp``).
+    unconstrained minimiser, and where it leaves the box the condensed QP with its input
+    weights (see ``MPC._qp``).
 
     F_k is d̂ held (D_k = 0), or with ``privileged`` the true plant's non-cable force on
     the relative airspeed V_w − v_k, F_k = k_d |V_w − v_k| (V_w − v_k) + F_ext − c_v v_k,
     and its damping D_k = ∂F_k/∂v = −k_d (|r| I + r rᵀ/|r|) − c_v I (r = V_w − v_k).
     The input weights: ½ δUᵀ R δU plus the rate's linear term, 2 w_Δ (T_ref,0 − u_prev)
     on u_0 and 2 w_Δ (T_ref,k − T_ref,k−1) on u_k minus the same on u_{k−1} (the rate
-    cost of the reference tensions' own steps). Only the lower triangle of ``hess`` is
-    written. ``inside`` says whether the minimiser lies in [lo, hi] (and is then the
-    QP's solution, ``z``); False for every robot unless ``try_free``. The solvers take
-    the whole Hessian: it is mirrored for the robots whose minimiser leaves the box
-    (every robot with ``mirror_all``). A robot not ``active`` (held by the evaluator:
-    its action is discarded) is skipped, with z = 0 and ``inside`` False.
+    cost of the reference tensions' own steps). ``inside`` says whether the minimiser
+    lies in [lo, hi] (and is then the QP's solution, ``z``); False for every robot unless
+    ``try_free``. ``hess`` and ``grad`` are written for the other robots (for every robot
+    with ``mirror_all``, the batch solver's case) and are stale for these. A robot not
+    ``active`` (held by the evaluator: its action is discarded) is skipped, with z = 0
+    and ``inside`` False.
     """
     n, h = pos.shape[0], pos.shape[1]
     size = NU * h
@@ -590,7 +593,28 @@ def _qp_kernel(pos, rows, tmin, tmax, privileged, wind, lin_v, d_hat, kd, c_v, f
         for j in range(NU):
             x0[i, 6 + j] = tens[i, j] - t_ref[i, 0, j]
         _stage_one(i, w_mat, damp, t_ref, affine, q_ref, v_ref, mass, lag, dt, a_mat, b_mat, c)
-        condense_into(a_mat[i], b_mat[i], c[i], x0[i], qdiag[i], hess[i], grad[i], free[i], False)
+        for j in range(NX):  # x_1 without input, for last_prediction
+            acc = c[i, 0, j]
+            for k in range(NX):
+                acc += a_mat[i, 0, j, k] * x0[i, k]
+            free[i, j] = acc
+        ok = False
+        if try_free:
+            ok = lq_minimiser(
+                a_mat[i], b_mat[i], c[i], x0[i], qdiag[i], t_ref[i], prev_cmd[i], w_rate[i],
+                w_ref[i], z[i],
+            )  # fmt: skip
+        if ok:
+            for j in range(size):
+                if not (lo[i, j] <= z[i, j] <= hi[i, j]):
+                    ok = False
+                    break
+        inside[i] = ok
+        if ok and not mirror_all:
+            continue
+        # the condensed QP, for the solver
+        traj = np.empty((h + 1, NX))
+        condense_into(a_mat[i], b_mat[i], c[i], x0[i], qdiag[i], hess[i], grad[i], traj, False)
         for j in range(size):
             for k in range(j + 1):
                 hess[i, j, k] += r[i, j, k]
@@ -601,20 +625,9 @@ def _qp_kernel(pos, rows, tmin, tmax, privileged, wind, lin_v, d_hat, kd, c_v, f
                 step = w2 * (t_ref[i, k, j] - t_ref[i, k - 1, j])
                 grad[i, NU * k + j] += step
                 grad[i, NU * (k - 1) + j] -= step
-        ok = False
-        if try_free:
-            factor = np.empty((size, size))
-            ok = cholesky_solve(hess[i], grad[i], factor, z[i])
-        if ok:
-            for j in range(size):
-                if not (lo[i, j] <= z[i, j] <= hi[i, j]):
-                    ok = False
-                    break
-        inside[i] = ok
-        if mirror_all or not ok:
-            for j in range(size):
-                for k in range(j):
-                    hess[i, k, j] = hess[i, j, k]
+        for j in range(size):
+            for k in range(j):
+                hess[i, k, j] = hess[i, j, k]
 
 
 @njit(cache=True)

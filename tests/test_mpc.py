@@ -12,8 +12,9 @@ from scipy.integrate import solve_ivp
 import baselines.box_qp as box_qp
 import cable_env
 from baselines import make_policy
-from baselines.condensing import cholesky_solve, condense
+from baselines.condensing import condense
 from baselines.mpc import MPC, NU, NX, lag_coefficients
+from baselines.riccati import lq_minimiser
 from cable_env.bench.evaluation import rollout
 from cable_env.scenarios import Scenario, get_scenario
 from cable_env.sim.params import PlantParams
@@ -133,19 +134,43 @@ def test_problem_is_built_once_and_only_updated(monkeypatch, check):
     np.testing.assert_array_equal(policy.solver_failures, [0, 0])
 
 
-def test_the_unconstrained_minimiser_is_the_solvers_answer_inside_the_box():
-    """Where no bound is active the Cholesky minimiser equals DAQP's solution."""
-    hess, grad, lo, hi = random_box_qps(4)
-    lo, hi = lo - 1e3, hi + 1e3  # a box so wide that no bound is active
-    ref, ok = box_qp.DaqpBatch(4, hess.shape[1], NU, 1e-9, 1000).solve(hess, grad, lo, hi)
+@pytest.mark.parametrize("name", ["mpc", "mpc-oracle"])
+def test_the_riccati_minimiser_is_the_solvers_answer_inside_the_box(name):
+    """On the stages of real MPC steps, the Riccati recursion's minimiser equals DAQP's
+    solution of the condensed QP where no bound is active (and the linear solve's)."""
+    spec = replace(get_scenario("paper"), duration=1.0)
+    envs = cable_env.vector_env.CableRobotVectorEnv(3, scenario=spec)
+    obs, info = envs.reset(seed=[0, 1, 2])
+    policy = make_policy(
+        name, params=spec.nominal, dt=DT, true_params=spec.plant, check_unconstrained=False
+    )
+    policy.reset(3)
+    policy.prepare(spec, [0, 1, 2], plants=envs.params)
+    for k in range(40):  # every QP is condensed and sent to the solver
+        prev = policy.prev_cmd.copy()
+        obs, _, _, _, info = envs.step(
+            policy.predict(obs, episode_start=np.full(3, k == 0), info=info)
+        )
+    a_mat, b_mat, c, hess, grad = policy._work[:5]
+    t_ref, x0, lo, hi = policy._work[9], policy._work[11], policy._work[12], policy._work[13]
+    ref, ok = box_qp.DaqpBatch(3, hess.shape[1], NU, 1e-9, 1000).solve(
+        hess,
+        grad,
+        lo - 1e3,
+        hi + 1e3,  # a box so wide that no bound is active
+    )
     assert ok.all()
-    for i in range(4):
-        z, factor = np.zeros(hess.shape[1]), np.zeros_like(hess[i])
-        assert cholesky_solve(hess[i], grad[i], factor, z)
-        np.testing.assert_allclose(z, ref[i], rtol=1e-9, atol=1e-9)
-    # and a Hessian that is not positive definite is reported, not solved
+    for i in range(3):
+        z = np.zeros(hess.shape[1])
+        w = (policy._w_rate[i, 0, 0], policy._w_ref[i])
+        assert lq_minimiser(a_mat[i], b_mat[i], c[i], x0[i], policy._q[i], t_ref[i], prev[i], *w, z)
+        scale = np.abs(ref[i]).max()
+        np.testing.assert_allclose(z, ref[i], rtol=0, atol=1e-8 * scale)
+        np.testing.assert_allclose(z, np.linalg.solve(hess[i], -grad[i]), rtol=0, atol=1e-9 * scale)
+    # input weights that make a stage's Hessian indefinite are reported, not solved
     z = np.zeros(hess.shape[1])
-    assert not cholesky_solve(-hess[0], grad[0], np.zeros_like(hess[0]), z)
+    args = (a_mat[0], b_mat[0], c[0], x0[0], policy._q[0], t_ref[0], prev[0], -1e9, -1e9, z)
+    assert not lq_minimiser(*args)
     assert not z.any()
 
 

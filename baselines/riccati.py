@@ -1,0 +1,168 @@
+"""The unconstrained minimiser of the MPC's QP by the Riccati recursion (numba kernel).
+
+:class:`baselines.mpc.MPC` sends a QP to its solver only where this minimiser leaves the
+box (inside it, it is the QP's solution): on most steps it is all the MPC computes. The
+recursion costs O(H) against the O(H²) condensing and O(H³) Cholesky factorisation of the
+condensed Hessian it replaces, and the state and input sizes are compile-time constants,
+so its short loops unroll; ``python scripts/benchmark.py --mpc-only`` prints the effect.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["NU", "NX", "lq_minimiser"]
+
+NX, NU = 10, 4  # the MPC model's state (q, q̇, T) and input (T_cmd) sizes
+
+
+@njit(cache=True, fastmath=True)
+def lq_minimiser(a, b, c, x0, q, t_ref, prev, w_rate, w_ref, u):
+    """U = (u_0, …, u_{H−1}) minimising the MPC cost of :mod:`baselines.mpc` without its
+    bounds, by the Riccati recursion; False (``u`` untouched) unless every stage's input
+    Hessian is positive definite.
+
+    The condensed problem's minimiser (:mod:`baselines.condensing`), without condensing
+    it. The problem, in deviations: x_{k+1} =
+    A_k x_k + B_k u_k + c_k from ``x0``, cost Σ_{k=1..H} ½ x_kᵀ diag(q) x_k + Σ_{k<H}
+    w_T ‖u_k‖² + w_Δ ‖u_k − p_k‖², where p_k = u_{k−1} + T_ref,k−1 − T_ref,k is the
+    previous command relative to this stage's reference tensions (p_0 = ``prev`` −
+    T_ref,0). p joins the state, s = (x, p): s_{k+1} = (A_k x_k + B_k u_k + c_k, u_k +
+    T_ref,k − T_ref,k+1), and the backward pass over V_k(s) = ½ sᵀ P_k s + p_kᵀ s gives
+    u_k = K_k s_k + k_k, then a forward pass gives U.
+    """
+    h, nx, nu = b.shape[0], NX, NU
+    ns = nx + nu
+    w2, ru = 2.0 * w_rate, 2.0 * (w_rate + w_ref)
+    p_mat = np.zeros((ns, ns))
+    p_new = np.empty((ns, ns))
+    pv = np.zeros(ns)
+    pv_new = np.empty(ns)
+    y = np.empty((nu, ns))
+    quu = np.empty((nu, nu))
+    low = np.empty((nu, nu))
+    rhs = np.empty((nu, ns + 1))  # [Q_us | q_u], then overwritten by Q_uu⁻¹ [Q_us | q_u]
+    e = np.empty(ns)
+    pa = np.empty((nx, nx))
+    gain = np.empty((h, nu, ns + 1))  # −Q_uu⁻¹ [Q_us | q_u]: K_k and k_k
+    for r in range(nx):
+        p_mat[r, r] = q[r]
+    for k in range(h - 1, -1, -1):
+        am, bm = a[k], b[k]
+        for j in range(nu):  # Y = B̃ᵀ P, B̃ = [B; I]
+            for col in range(ns):
+                acc = p_mat[nx + j, col]
+                for t in range(nx):
+                    acc += bm[t, j] * p_mat[t, col]
+                y[j, col] = acc
+        for j in range(nu):  # Q_uu = (2 w_Δ + 2 w_T) I + Y B̃
+            for l in range(nu):
+                acc = y[j, nx + l] + (ru if j == l else 0.0)
+                for t in range(nx):
+                    acc += y[j, t] * bm[t, l]
+                quu[j, l] = acc
+        for j in range(nu):  # Q_us = [Y_x A, −2 w_Δ I] (Ã = diag(A, 0), rate cross term)
+            for col in range(nx):
+                acc = 0.0
+                for t in range(nx):
+                    acc += y[j, t] * am[t, col]
+                rhs[j, col] = acc
+            for l in range(nu):
+                rhs[j, nx + l] = -w2 if j == l else 0.0
+        for r in range(ns):  # e = P c̃ + p, c̃ = (c_k, T_ref,k − T_ref,k+1)
+            acc = pv[r]
+            for t in range(nx):
+                acc += p_mat[r, t] * c[k, t]
+            if k < h - 1:
+                for l in range(nu):
+                    acc += p_mat[r, nx + l] * (t_ref[k, l] - t_ref[k + 1, l])
+            e[r] = acc
+        for j in range(nu):  # q_u = B̃ᵀ e
+            acc = e[nx + j]
+            for t in range(nx):
+                acc += bm[t, j] * e[t]
+            rhs[j, ns] = acc
+        for j in range(nu):  # Q_uu = L Lᵀ
+            d = quu[j, j]
+            for l in range(j):
+                d -= low[j, l] * low[j, l]
+            if not d > 0.0:
+                return False
+            d = np.sqrt(d)
+            low[j, j] = d
+            for i in range(j + 1, nu):
+                acc = quu[i, j]
+                for l in range(j):
+                    acc -= low[i, l] * low[j, l]
+                low[i, j] = acc / d
+        for col in range(ns + 1):  # gain = −Q_uu⁻¹ rhs, keeping Q_us in rhs for P
+            for j in range(nu):
+                acc = rhs[j, col]
+                for l in range(j):
+                    acc -= low[j, l] * gain[k, l, col]
+                gain[k, j, col] = acc / low[j, j]
+            for j in range(nu - 1, -1, -1):
+                acc = gain[k, j, col]
+                for l in range(j + 1, nu):
+                    acc -= low[l, j] * gain[k, l, col]
+                gain[k, j, col] = acc / low[j, j]
+        for j in range(nu):
+            for col in range(ns + 1):
+                gain[k, j, col] = -gain[k, j, col]
+        if k == 0:
+            break
+        # P_k = diag(Q + Aᵀ P_xx A, 2 w_Δ I) + Q_usᵀ K,  p_k = (Aᵀ e_x, 0) + Q_usᵀ k
+        for r in range(nx):
+            for col in range(nx):
+                acc = 0.0
+                for t in range(nx):
+                    acc += p_mat[r, t] * am[t, col]
+                pa[r, col] = acc
+        for r in range(ns):
+            for col in range(ns):
+                acc = 0.0
+                if r < nx and col < nx:
+                    for t in range(nx):
+                        acc += am[t, r] * pa[t, col]
+                    if r == col:
+                        acc += q[r]
+                elif r == col:
+                    acc = w2
+                for j in range(nu):
+                    acc += rhs[j, r] * gain[k, j, col]
+                p_new[r, col] = acc
+            acc = 0.0
+            if r < nx:
+                for t in range(nx):
+                    acc += am[t, r] * e[t]
+            for j in range(nu):
+                acc += rhs[j, r] * gain[k, j, ns]
+            pv_new[r] = acc
+        p_mat[:, :] = p_new
+        pv[:] = pv_new
+    s = np.empty(ns)
+    s_next = np.empty(ns)
+    for r in range(nx):
+        s[r] = x0[r]
+    for l in range(nu):
+        s[nx + l] = prev[l] - t_ref[0, l]
+    for k in range(h):
+        for j in range(nu):
+            acc = gain[k, j, ns]
+            for col in range(ns):
+                acc += gain[k, j, col] * s[col]
+            u[nu * k + j] = acc
+        if k == h - 1:
+            break
+        for r in range(nx):
+            acc = c[k, r]
+            for t in range(nx):
+                acc += a[k, r, t] * s[t]
+            for j in range(nu):
+                acc += b[k, r, j] * u[nu * k + j]
+            s_next[r] = acc
+        for l in range(nu):
+            s_next[nx + l] = u[nu * k + l] + t_ref[k, l] - t_ref[k + 1, l]
+        s[:] = s_next
+    return True
