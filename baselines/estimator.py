@@ -61,10 +61,8 @@ class KalmanFilter:
         if not 0 < forgetting <= 1:
             raise ValueError(f"Kalman filter forgetting must be in (0, 1], got {forgetting!r}")
         self.dt = float(dt)
-        self.f = np.array([[1.0, dt], [0.0, 1.0]])
-        g = np.array([0.5 * dt * dt, dt])
+        g = np.array([0.5 * dt * dt, dt])  # the input's and the process noise's gain
         self.q_proc = accel_std**2 * np.outer(g, g)
-        self.g = g
         self.forgetting = float(forgetting)
         self.fixed_r = None if measurement_var is None else np.asarray(measurement_var, float)
         self.reset(0)
@@ -110,10 +108,27 @@ class KalmanFilter:
 
     def predict(self, accel: np.ndarray) -> None:
         """Propagate over the step to come with the model acceleration ``accel`` (N, 3)."""
-        self.hist_a[:] = self.accel
-        self.accel[:] = accel
-        self.prior = np.einsum("ij,naj->nai", self.f, self.s) + self.g * self.accel[..., None]
-        self.p_prior = self.f @ self.p @ self.f.T + self.q_proc
+        _predict(np.ascontiguousarray(accel, dtype=float), self.dt, self.q_proc, self.s,
+                 self.p, self.accel, self.hist_a, self.prior, self.p_prior)  # fmt: skip
+
+
+@njit(cache=True)
+def _predict(accel, dt, q_proc, s, p, accel_out, hist_a, prior, p_prior):
+    """One prediction per robot, in place: ŝ⁻ = F ŝ + g a, P⁻ = F P Fᵀ + Q (F = [[1, dt],
+    [0, 1]], g = (dt²/2, dt))."""
+    half = 0.5 * dt * dt
+    for i in range(s.shape[0]):
+        for ax in range(3):
+            hist_a[i, ax] = accel_out[i, ax]
+            accel_out[i, ax] = accel[i, ax]
+            prior[i, ax, 0] = s[i, ax, 0] + dt * s[i, ax, 1] + half * accel[i, ax]
+            prior[i, ax, 1] = s[i, ax, 1] + dt * accel[i, ax]
+        a00 = p[i, 0, 0] + dt * p[i, 1, 0]  # F P, then (F P) Fᵀ
+        a01 = p[i, 0, 1] + dt * p[i, 1, 1]
+        p_prior[i, 0, 0] = a00 + a01 * dt + q_proc[0, 0]
+        p_prior[i, 0, 1] = a01 + q_proc[0, 1]
+        p_prior[i, 1, 0] = p[i, 1, 0] + p[i, 1, 1] * dt + q_proc[1, 0]
+        p_prior[i, 1, 1] = p[i, 1, 1] + q_proc[1, 1]
 
 
 @njit(cache=True)

@@ -367,15 +367,17 @@ class MPC:
             self._fresh[start] = False
         if self.observer is not None:
             d_hat = self.observer.estimate(v)
-            self.observer.update(q, v, tens)
         else:
             d_hat = non_cable_force(x["wind_force"], v, plant)
         self.last_estimate = d_hat
         cmd = self._solve(o, q, v, tens, d_hat, plant, x if self.privileged else None)
-        if self.kalman is not None:
-            # the tension model's acceleration over the coming step, the filter's input
+        if self.observer is not None:
+            # τ = W(q) T with the kernel's W at the same q
             cable = np.einsum("nij,nj->ni", self._w0, tens)
-            self.kalman.predict((cable + d_hat - plant.weight) / plant.mass)
+            self.observer.update(q, v, tens, cable_force=cable)
+            if self.kalman is not None:
+                # the tension model's acceleration over the coming step, the filter's input
+                self.kalman.predict((cable + d_hat - plant.weight) / plant.mass)
         self.prev_cmd = cmd
         self.last_command = cmd
         self.step_count += 1
@@ -384,25 +386,26 @@ class MPC:
 
     # ------------------------------------------------------------------ internals
     def _reference(self, o, n):
-        """(q_d, q̇_d, q̈_d) at t_k, k = 0..H, each (N, H + 1, 3)."""
+        """Where the kernel reads the reference of the horizon's times t_k, k = 0..H:
+        (extrapolate, offset, q_d, q̇_d, q̈_d). With ``extrapolate`` each array is (N, 1, 3),
+        the present reference, extended with constant acceleration; otherwise (N, K, 3)
+        series read from index ``offset`` on (the privileged reference at the true
+        times)."""
         h = self.horizon
-        s = self.dt * np.arange(h + 1)[None, :, None]
-        if self.privileged and self._refs is not None:
-            k = self.step_count[:, None] + np.arange(h + 1)
-            if k.max() < self._refs[0].shape[1]:
-                rows = np.arange(n)[:, None]
-                return tuple(r[rows, k] for r in self._refs)
+        refs = self._refs
+        if self.privileged and refs is not None and self.step_count.max() + h < len(refs[0][0]):
+            return False, self.step_count, *refs
         if self.privileged and self.trajectories is not None:
             refs = [
                 traj(self.dt * (self.step_count[i] + np.arange(h + 1)))
                 for i, traj in enumerate(self.trajectories)
             ]
-            return tuple(np.stack([r[j] for r in refs]) for j in range(3))
+            series = (np.ascontiguousarray(np.stack([r[j] for r in refs])) for j in range(3))
+            return False, np.zeros(n, dtype=np.int64), *series
         qd0 = (o["error"] + o["position"])[:, None]
-        vd0, ad0 = o["ref_velocity"][:, None], o["ref_acceleration"][:, None]
-        # a C array, as the privileged reference's: one compiled kernel serves both rows
-        acc = np.ascontiguousarray(np.broadcast_to(ad0, (n, h + 1, 3)))
-        return qd0 + vd0 * s + 0.5 * ad0 * s * s, vd0 + ad0 * s, acc
+        # C arrays, as the privileged reference's: one compiled kernel serves both rows
+        now = (np.ascontiguousarray(x) for x in (o["ref_velocity"], o["ref_acceleration"]))
+        return True, self.step_count, qd0, *(x[:, None] for x in now)
 
     def _wind_preview(self, x, n):
         """Mean wind velocity over each of the H steps, (N, H, 3), m/s."""
@@ -419,21 +422,16 @@ class MPC:
 
     def _solve(self, o, q, v, tens, d_hat, plant, x):
         n, h = len(q), self.horizon
-        q_ref, v_ref, a_ref = self._reference(o, n)
-        # geometry along the reference; the first step at the measured position
-        pos = q_ref[:, :h].copy()
-        pos[:, 0] = q
-        lin_v = v_ref[:, :h].copy()
-        lin_v[:, 0] = v
         # the disturbance over the horizon: d̂ held, or the true wind previewed
         wind = self._wind_preview(x, n) if self.privileged else self._terms(n)[3]
         z, solved, free, t_ref, feasible0 = self._qp(
-            q, v, tens, q_ref, v_ref, a_ref, pos, lin_v, wind, d_hat, plant
+            q, v, tens, self._reference(o, n), wind, d_hat, plant
         )
         self.last_plan = z.reshape(n, h, NU) + t_ref  # the planned commands, N
         self.last_prediction = free + np.einsum("nij,nj->ni", self._b0, z[:, :NU])
         cmd = self.last_plan[:, 0]
-        self.solver_failures += ~solved | np.isnan(cmd[:, 0])
+        failed = np.isnan(cmd[:, 0])
+        self.solver_failures += ~solved | failed
         # last_feasible: MPC's own command needed no clipping beyond the solver's tolerance
         # on the box constraints (an active bound is met to that tolerance, not clipped).
         # The reference allocation's clipping is not the controller's: it only matters
@@ -441,20 +439,23 @@ class MPC:
         lo, hi = plant.tension_min, plant.tension_max
         tol = self.qp.bound_tol * np.maximum(1.0, hi)
         feasible = np.all((cmd >= lo - tol) & (cmd <= hi + tol), axis=1)
-        failed = np.isnan(cmd[:, 0])
-        cmd[failed] = t_ref[failed, 0]
-        feasible[failed] = feasible0[failed]
+        if failed.any():
+            cmd[failed] = t_ref[failed, 0]
+            feasible[failed] = feasible0[failed]
         self.last_feasible = feasible
         return np.clip(cmd, lo, hi)
 
-    def _qp(self, q, v, tens, q_ref, v_ref, a_ref, pos, lin_v, wind, d_hat, plant):
-        """The condensed QP of every robot, and its solution: (z, solved, free, T_ref,
-        feasible T_ref,0).
+    def _qp(self, q, v, tens, reference, wind, d_hat, plant):
+        """The QP of every robot, and its solution: (z, solved, free, T_ref, feasible
+        T_ref,0), views of arrays the next call reuses.
 
-        One parallel compiled call takes the disturbance along the horizon (F_k and
-        D_k: ``d_hat`` held, or for ``mpc-oracle`` the true plant's wind force on the
-        linearisation velocity ``lin_v`` in the previewed ``wind``), the structure
-        matrices along ``pos`` and the reference tensions (the §4 allocation of the
+        One parallel compiled call builds the reference along the horizon (from
+        ``reference``, what :meth:`_reference` returns), takes the disturbance along it
+        (F_k and D_k: ``d_hat`` held, or for ``mpc-oracle`` the true plant's wind force on
+        the linearisation velocity ``lin_v`` in the previewed ``wind``; ``lin_v`` is the
+        reference velocity, the measured one at k = 0), the structure matrices along
+        ``pos`` (the reference positions, the measured one at k = 0) and the reference
+        tensions (the §4 allocation of the
         reference wrench m q̈_d + G − F_k − D_k (q̇_d − lin_v)), builds the stages in
         deviations from the reference (δx = x − (q_d, q̇_d, T_ref), δu = u − T_ref: mm,
         mm/s and N keep every variable small; the affine term of stage k is the model's
@@ -472,18 +473,22 @@ class MPC:
                 np.empty((n, size, size)), np.empty((n, size)), np.empty((n, NX)),
                 np.empty((n, size)), np.zeros(n, dtype=np.bool_), np.empty((n, h, 3, 4)),
                 np.empty((n, h, NU)), np.zeros(n, dtype=np.bool_), np.empty((n, NX)),
-                np.empty((n, size)), np.empty((n, size)),
+                np.empty((n, size)), np.empty((n, size)), np.empty((n, h + 1, 3)),
+                np.empty((n, h + 1, 3)), np.empty((n, h + 1, 3)), np.empty((n, h, 3)),
+                np.empty((n, h, 3)),
             )  # fmt: skip
         work = self._work
         a_mat, b_mat, c, hess, grad, free, z, inside, w_mat, t_ref, feasible0 = work[:11]
-        x0, lo_d, hi_d = work[11:]
+        x0, lo_d, hi_d, q_ref, v_ref, a_ref, pos, lin_v = work[11:]
         damp, affine, f_ref, _ = self._terms(n)
+        extrapolate, offset, src_q, src_v, src_a = reference
         # OSQP solves the batch as one problem: every robot's QP, held or not
         batch_solver = self.solver == "osqp"
         active = ~self._held if not batch_solver else np.ones(n, dtype=bool)
         _qp_kernel(
-            pos, plant.rows, plant.tension_min[:, 0], plant.tension_max[:, 0], self.privileged,
-            wind, lin_v, d_hat, plant.drag_gain[:, 0], plant.damping[:, 0], plant.extra_force,
+            extrapolate, offset, src_q, src_v, src_a, pos, lin_v, plant.rows,
+            plant.tension_min[:, 0], plant.tension_max[:, 0], self.privileged,
+            wind, d_hat, plant.drag_gain[:, 0], plant.damping[:, 0], plant.extra_force,
             plant.weight[:, 2], q_ref, v_ref, a_ref, q, v, tens,
             plant.mass[:, 0], self._lag, self.dt, self._q, self._r, self._w_rate[:, 0, 0],
             self._w_ref, self.prev_cmd, self.check_unconstrained, active, batch_solver,
@@ -491,14 +496,13 @@ class MPC:
             free, lo_d, hi_d, z, inside,
         )  # fmt: skip
         self._w0, self._b0 = w_mat[:, 0].copy(), b_mat[:, 0].copy()
-        z = z.copy()
         solved = np.ones(n, dtype=bool)
         self.qp.accept(inside, z)
         rest = np.flatnonzero(~inside & active)
         if len(rest):
             z[rest], solved[rest] = self.qp.solve(hess, grad, lo_d, hi_d, rest)
         self.unconstrained_steps += inside
-        return z, solved, free.copy(), t_ref.copy(), feasible0.copy()
+        return z, solved, free, t_ref, feasible0
 
     def _terms(self, n):
         """Scratch for the kernel's D_k (N, H, 3, 3), affine term and reference wrench, and
@@ -513,7 +517,8 @@ class MPC:
 
 
 @njit(cache=True, parallel=True)
-def _qp_kernel(pos, rows, tmin, tmax, privileged, wind, lin_v, d_hat, kd, c_v, f_ext, weight,
+def _qp_kernel(extrapolate, offset, src_q, src_v, src_a, pos, lin_v, rows, tmin, tmax, privileged,
+               wind, d_hat, kd, c_v, f_ext, weight,
                q_ref, v_ref, a_ref, q, v, tens, mass, lag, dt, qdiag, r, w_rate, w_ref, prev_cmd,
                try_free, active, mirror_all, damp, affine, f_ref, w_mat, t_ref, feasible0,
                a_mat, b_mat, c, x0, hess, grad, free, lo, hi, z, inside):  # fmt: skip
@@ -536,11 +541,35 @@ def _qp_kernel(pos, rows, tmin, tmax, privileged, wind, lin_v, d_hat, kd, c_v, f
     n, h = pos.shape[0], pos.shape[1]
     size = NU * h
     for i in prange(n):
+        p = rows[i]
+        # W at the measured position (the observer's and the filter's), held robots too
+        for j in range(4):
+            dx = p[P_PULLEYS + 3 * j] - q[i, 0]
+            dy = p[P_PULLEYS + 3 * j + 1] - q[i, 1]
+            dz = p[P_PULLEYS + 3 * j + 2] - q[i, 2]
+            inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
+            w_mat[i, 0, 0, j] = dx * inv
+            w_mat[i, 0, 1, j] = dy * inv
+            w_mat[i, 0, 2, j] = dz * inv
         if not active[i]:
             inside[i] = False
             z[i, :] = 0.0
             continue
-        p = rows[i]
+        for k in range(h + 1):  # the reference at t_k
+            for a in range(3):
+                if extrapolate:
+                    s = dt * k
+                    qd, vd, ad = src_q[i, 0, a], src_v[i, 0, a], src_a[i, 0, a]
+                    q_ref[i, k, a] = qd + vd * s + 0.5 * ad * s * s
+                    v_ref[i, k, a] = vd + ad * s
+                    a_ref[i, k, a] = ad
+                else:
+                    q_ref[i, k, a] = src_q[i, offset[i] + k, a]
+                    v_ref[i, k, a] = src_v[i, offset[i] + k, a]
+                    a_ref[i, k, a] = src_a[i, offset[i] + k, a]
+                if k < h:
+                    pos[i, k, a] = q_ref[i, k, a] if k > 0 else q[i, a]
+                    lin_v[i, k, a] = v_ref[i, k, a] if k > 0 else v[i, a]
         m = mass[i]
         work = np.empty(WORK_SIZE)
         force = np.empty(3)

@@ -75,8 +75,15 @@ class DisturbanceObserver:
         w = geometry.structure_matrix(position, self.params)
         return np.einsum("nij,nj->ni", w, tensions)
 
-    def update(self, position: np.ndarray, velocity: np.ndarray, tensions: np.ndarray) -> None:
-        """Advance z over one step with this step's measurements held (exact ZOH)."""
-        tau = self.cable_force(position, tensions)
+    def update(
+        self,
+        position: np.ndarray,
+        velocity: np.ndarray,
+        tensions: np.ndarray,
+        cable_force: np.ndarray | None = None,
+    ) -> None:
+        """Advance z over one step with this step's measurements held (exact ZOH).
+        ``cable_force``: τ = W(q) T when the caller has it already."""
+        tau = self.cable_force(position, tensions) if cable_force is None else cable_force
         target = self.gravity - tau - self.p_gain * self.params.mass * velocity
         self.z = self.decay * self.z + (1.0 - self.decay) * target
