@@ -42,6 +42,13 @@ class TensionCommandBase:
         self._w = np.zeros((n, 3, 4))
         self._feasible = np.ones(n, dtype=bool)
 
+    def hold(self, ended: np.ndarray) -> None:
+        """The robots whose episode has ended (their actions are discarded): ``policy``
+        skips their work if it can (``mpc`` skips their QPs)."""
+        hold = getattr(self.policy, "hold", None)
+        if callable(hold):
+            hold(ended)
+
     def desired_force(
         self, obs: np.ndarray, episode_start: np.ndarray | None = None, info: Any = None
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:

@@ -210,6 +210,13 @@ class ResidualPolicy:
     def last_feasible(self) -> np.ndarray:
         return self.core.last_feasible
 
+    def hold(self, ended: np.ndarray) -> None:
+        """The evaluator's held robots (episode ended, actions discarded), passed on to a
+        base that skips their work (``mpc``)."""
+        hold = getattr(self.core.base, "hold", None)
+        if callable(hold):
+            hold(ended)
+
     def predict(self, obs, deterministic=True, episode_start=None, info=None) -> np.ndarray:
         obs = np.asarray(obs)
         single = obs.ndim == 1

@@ -11,6 +11,7 @@ robots that fail early among them, for observation-only and privileged policies.
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -28,6 +29,7 @@ from cable_env.vector_env import CableRobotVectorEnv
 # A generator's gusts start within [1, d − 3] s and its ramps within [0, d − 6] s: 6 s is
 # the shortest episode it can draw; the others are cut to it so that all share one env.
 GENERATOR_DURATION = 6.0
+LEADERBOARD = Path(__file__).resolve().parent.parent / "leaderboard"
 MIXED = (
     "sensor-noise",
     "dryden-moderate",
@@ -305,7 +307,9 @@ def test_a_failing_batch_names_its_scenarios_and_the_policy(monkeypatch):
         running.evaluate_policy("pd", specs, [0], make_policy, None, "tuned")
 
 
-def test_mpc_skips_every_qp_of_a_held_robot_and_scores_the_same(write_toml, monkeypatch):
+@pytest.mark.parametrize("name", ["mpc", "residual-mpc"])
+def test_mpc_skips_every_qp_of_a_held_robot_and_scores_the_same(write_toml, monkeypatch, name):
+    """Also as a residual's base: the residual passes the held robots on to its mpc."""
     from baselines.box_qp import DaqpBatch
 
     storm = resolve_scenario(str(write_toml(STORM)))
@@ -320,14 +324,16 @@ def test_mpc_skips_every_qp_of_a_held_robot_and_scores_the_same(write_toml, monk
 
     monkeypatch.setattr(DaqpBatch, "solve", counting)
     work = {}
+    model = {"model": str(LEADERBOARD / "residual_mpc_ppo.zip")} if name != "mpc" else {}
     for held in (True, False):
-        policy = build("mpc", specs[0])
+        policy = make_policy(name, specs[0].nominal, specs[0].plant.dt, **model)
+        mpc = policy if name == "mpc" else policy.core.base.policy
         if not held:
             policy.hold = None  # the evaluator then does not tell it
         solved_rows.clear()
         runs = _rollout_many(policy, specs, seeds, False, [None] * len(specs))
         steps = np.concatenate([r.steps for r in runs])
-        qps = policy.unconstrained_steps + np.bincount(solved_rows, minlength=len(steps))
+        qps = mpc.unconstrained_steps + np.bincount(solved_rows, minlength=len(steps))
         work[held] = runs, steps, qps
     (skipping, steps, qps), (full, _, qps_all) = work[True], work[False]
     assert (steps[2:] < steps[:2]).all()  # the storm's robots failed, the others ran on
