@@ -526,6 +526,11 @@ def _qp_kernel(extrapolate, offset, src_q, src_v, src_a, pos, lin_v, rows, tmin,
     unconstrained minimiser, and where it leaves the box the condensed QP with its input
     weights (see ``MPC._qp``).
 
+    The reference q_d, q̇_d, q̈_d at t_k (k = 0..H, into ``q_ref``, ``v_ref``, ``a_ref``)
+    comes from ``src_q``, ``src_v``, ``src_a``: with ``extrapolate`` their one row, the
+    present reference, extended with constant acceleration; otherwise their rows from
+    ``offset`` on. ``pos`` and ``lin_v`` are the reference positions and velocities with
+    the measured ones at k = 0: the geometry's and the damping's linearisation points.
     F_k is d̂ held (D_k = 0), or with ``privileged`` the true plant's non-cable force on
     the relative airspeed V_w − v_k, F_k = k_d |V_w − v_k| (V_w − v_k) + F_ext − c_v v_k,
     and its damping D_k = ∂F_k/∂v = −k_d (|r| I + r rᵀ/|r|) − c_v I (r = V_w − v_k).
@@ -536,7 +541,8 @@ def _qp_kernel(extrapolate, offset, src_q, src_v, src_a, pos, lin_v, rows, tmin,
     ``try_free``. ``hess`` and ``grad`` are written for the other robots (for every robot
     with ``mirror_all``, the batch solver's case) and are stale for these. A robot not
     ``active`` (held by the evaluator: its action is discarded) is skipped, with z = 0
-    and ``inside`` False.
+    and ``inside`` False; W at its measured position is still written (``w_mat[:, 0]``:
+    the observer's and the filter's τ = W T).
     """
     n, h = pos.shape[0], pos.shape[1]
     size = NU * h
