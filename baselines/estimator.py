@@ -108,7 +108,8 @@ class KalmanFilter:
 
     def predict(self, accel: np.ndarray) -> None:
         """Propagate over the step to come with the model acceleration ``accel`` (N, 3)."""
-        _predict(np.ascontiguousarray(accel, dtype=float), self.dt, self.q_proc, self.s,
+        accel = np.ascontiguousarray(np.broadcast_to(accel, self.accel.shape), dtype=float)
+        _predict(accel, self.dt, self.q_proc, self.s,
                  self.p, self.accel, self.hist_a, self.prior, self.p_prior)  # fmt: skip
 
 

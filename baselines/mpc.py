@@ -392,13 +392,15 @@ class MPC:
         series read from index ``offset`` on (the privileged reference at the true
         times)."""
         h = self.horizon
-        refs = self._refs
-        if self.privileged and refs is not None and self.step_count.max() + h < len(refs[0][0]):
+        refs, trajectories = self._refs, self.trajectories
+        # the precomputed series, if they are this batch's and reach the horizon's end
+        fits = refs is not None and len(refs[0]) == n
+        if self.privileged and fits and self.step_count.max() + h < len(refs[0][0]):
             return False, self.step_count, *refs
-        if self.privileged and self.trajectories is not None:
+        if self.privileged and trajectories is not None and len(trajectories) == n:
             refs = [
                 traj(self.dt * (self.step_count[i] + np.arange(h + 1)))
-                for i, traj in enumerate(self.trajectories)
+                for i, traj in enumerate(trajectories)
             ]
             series = (np.ascontiguousarray(np.stack([r[j] for r in refs])) for j in range(3))
             return False, np.zeros(n, dtype=np.int64), *series

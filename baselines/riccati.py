@@ -42,7 +42,7 @@ def lq_minimiser(a, b, c, x0, q, t_ref, prev, w_rate, w_ref, u):
     y = np.empty((nu, ns))
     quu = np.empty((nu, nu))
     low = np.empty((nu, nu))
-    rhs = np.empty((nu, ns + 1))  # [Q_us | q_u], then overwritten by Q_uu⁻¹ [Q_us | q_u]
+    rhs = np.empty((nu, ns + 1))  # [Q_us | q_u], kept for the update of P
     e = np.empty(ns)
     pa = np.empty((nx, nx))
     gain = np.empty((h, nu, ns + 1))  # −Q_uu⁻¹ [Q_us | q_u]: K_k and k_k

@@ -134,16 +134,25 @@ def test_problem_is_built_once_and_only_updated(monkeypatch, check):
     np.testing.assert_array_equal(policy.solver_failures, [0, 0])
 
 
-@pytest.mark.parametrize("name", ["mpc", "mpc-oracle"])
-def test_the_riccati_minimiser_is_the_solvers_answer_inside_the_box(name):
+PER_ROBOT = {"horizon": 12, "rate_weight": [1e-2, 3e-2, 3e-3], "tension_weight": [1e-3, 0, 1e-2]}
+
+
+@pytest.mark.parametrize(
+    ("name", "settings"),
+    [("mpc", {}), ("mpc-oracle", {}), ("mpc", PER_ROBOT)],
+    ids=["mpc", "mpc-oracle", "mpc-h12-per-robot-weights"],
+)
+def test_the_riccati_minimiser_is_the_solvers_answer_inside_the_box(name, settings):
     """On the stages of real MPC steps, the Riccati recursion's minimiser equals DAQP's
-    solution of the condensed QP where no bound is active (and the linear solve's)."""
+    solution of the condensed QP where no bound is active (and the linear solve's), also
+    at another horizon with a weight per robot."""
     spec = replace(get_scenario("paper"), duration=1.0)
     envs = cable_env.vector_env.CableRobotVectorEnv(3, scenario=spec)
     obs, info = envs.reset(seed=[0, 1, 2])
     policy = make_policy(
-        name, params=spec.nominal, dt=DT, true_params=spec.plant, check_unconstrained=False
-    )
+        name, params=spec.nominal, dt=DT, true_params=spec.plant, check_unconstrained=False,
+        **settings,
+    )  # fmt: skip
     policy.reset(3)
     policy.prepare(spec, [0, 1, 2], plants=envs.params)
     for k in range(40):  # every QP is condensed and sent to the solver
