@@ -150,13 +150,38 @@ evaluator batches scenarios together."""
 
 
 def predict_in_blocks(model: Any, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
-    """``model.predict`` of the rows of ``obs`` (N, k), in blocks of :data:`INFERENCE_ROWS`."""
+    """``model.predict`` of the rows of ``obs`` (N, k), in blocks of :data:`INFERENCE_ROWS`.
+
+    An SB3 model's policy is put in evaluation mode once per call, not once per block:
+    SB3's ``predict`` walks every submodule to set it, which cost more than the network.
+    Each block then takes the rest of SB3's ``predict`` (``BasePolicy.predict``): its
+    tensor, ``_predict`` without gradients, and the clip into (or, for a squashed policy,
+    the unscaling to) the action space; the same actions, bit for bit.
+    """
     n, rows = len(obs), INFERENCE_ROWS
     padded = np.concatenate([obs, np.repeat(obs[-1:], -n % rows, axis=0)])
-    blocks = [
-        model.predict(padded[i : i + rows], deterministic=deterministic)[0]
-        for i in range(0, len(padded), rows)
-    ]
+    starts = range(0, len(padded), rows)
+    policy = getattr(model, "policy", None)
+    if not hasattr(policy, "_predict"):  # not an SB3 model: its own predict
+        blocks = [model.predict(padded[i : i + rows], deterministic=deterministic) for i in starts]
+        return np.concatenate([b[0] for b in blocks])[:n]
+    import torch
+    from gymnasium import spaces
+
+    policy.set_training_mode(False)
+    space = policy.action_space
+    blocks = []
+    with torch.no_grad():
+        for i in starts:
+            tensor, _ = policy.obs_to_tensor(padded[i : i + rows])
+            actions = policy._predict(tensor, deterministic=deterministic)
+            actions = actions.cpu().numpy().reshape((-1, *space.shape))
+            if isinstance(space, spaces.Box):
+                if policy.squash_output:
+                    actions = policy.unscale_action(actions)
+                else:
+                    actions = np.clip(actions, space.low, space.high)
+            blocks.append(actions)
     return np.concatenate(blocks)[:n]
 
 
