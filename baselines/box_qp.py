@@ -61,10 +61,7 @@ class _Batch:
         self.last[mask] = np.nan
 
     def accept(self, mask: np.ndarray, z: np.ndarray) -> None:
-        if mask.all():  # the usual step: every minimiser inside its box
-            self.last[:] = z
-        else:
-            self.last[mask] = z[mask]
+        self.last[mask] = z[mask]
 
     def _which(self, rows: np.ndarray | None) -> np.ndarray:
         """The robots ``rows`` names (every robot when None), as indices."""
@@ -94,10 +91,7 @@ class DaqpBatch(_Batch):
 
     def accept(self, mask: np.ndarray, z: np.ndarray) -> None:
         super().accept(mask, z)
-        if mask.all():
-            self.sense[:] = 0
-        else:
-            self.sense[mask] = 0
+        self.sense[mask] = 0
 
     def solve(self, hess, grad, lo, hi, rows=None):
         rows = self._which(rows)

@@ -550,15 +550,9 @@ def _qp_kernel(extrapolate, offset, src_q, src_v, src_a, pos, lin_v, rows, tmin,
     size = NU * h
     for i in prange(n):
         p = rows[i]
-        # W at the measured position (the observer's and the filter's), held robots too
-        for j in range(4):
-            dx = p[P_PULLEYS + 3 * j] - q[i, 0]
-            dy = p[P_PULLEYS + 3 * j + 1] - q[i, 1]
-            dz = p[P_PULLEYS + 3 * j + 2] - q[i, 2]
-            inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
-            w_mat[i, 0, 0, j] = dx * inv
-            w_mat[i, 0, 1, j] = dy * inv
-            w_mat[i, 0, 2, j] = dz * inv
+        # W at the measured position (the first stage's, and the observer's and the
+        # filter's): held robots too
+        _structure_into(p, q[i, 0], q[i, 1], q[i, 2], w_mat[i, 0])
         if not active[i]:
             inside[i] = False
             z[i, :] = 0.0
@@ -607,14 +601,8 @@ def _qp_kernel(extrapolate, offset, src_q, src_v, src_a, pos, lin_v, rows, tmin,
                 f_ref[i, k, a] = m * a_ref[i, k, a] + g - force[a] - dref
         for k in range(h):
             x, y, zz = pos[i, k, 0], pos[i, k, 1], pos[i, k, 2]
-            for j in range(4):
-                dx = p[P_PULLEYS + 3 * j] - x
-                dy = p[P_PULLEYS + 3 * j + 1] - y
-                dz = p[P_PULLEYS + 3 * j + 2] - zz
-                inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
-                w_mat[i, k, 0, j] = dx * inv
-                w_mat[i, k, 1, j] = dy * inv
-                w_mat[i, k, 2, j] = dz * inv
+            if k > 0:  # stage 0's W, at pos[i, 0] = q[i], is written above
+                _structure_into(p, x, y, zz, w_mat[i, k])
             ok_k, _ = allocate_one(
                 p, x, y, zz, f_ref[i, k, 0], f_ref[i, k, 1], f_ref[i, k, 2], tmin[i], tmax[i],
                 t_ref[i, k], work,
@@ -665,6 +653,19 @@ def _qp_kernel(extrapolate, offset, src_q, src_v, src_a, pos, lin_v, rows, tmin,
         for j in range(size):
             for k in range(j):
                 hess[i, k, j] = hess[i, j, k]
+
+
+@njit(cache=True, inline="always")
+def _structure_into(p, x, y, z, out):
+    """W (3 × 4, unit cable vectors to the pulleys of plant row ``p``) at (x, y, z)."""
+    for j in range(4):
+        dx = p[P_PULLEYS + 3 * j] - x
+        dy = p[P_PULLEYS + 3 * j + 1] - y
+        dz = p[P_PULLEYS + 3 * j + 2] - z
+        inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
+        out[0, j] = dx * inv
+        out[1, j] = dy * inv
+        out[2, j] = dz * inv
 
 
 @njit(cache=True)
