@@ -142,11 +142,15 @@ def zero_last_layer(model: Any, log_std: float = -1.5) -> None:
             raise TypeError(f"unsupported model type {type(model).__name__}")
 
 
-INFERENCE_ROWS = 8
+INFERENCE_ROWS = 128
 """Robots per network call at evaluation. The network always sees blocks of this many
 rows (the last one padded), so a robot's action does not depend on how many robots share
 its batch: torch's matrix kernels round differently at different batch sizes, and the
-evaluator batches scenarios together."""
+evaluator batches scenarios together. At 8 rows torch 2.13's CPU kernels also rounded a
+row by where it sat in its block (odd rows differed from even ones in the last bit, on
+the shipped residual models); from 16 rows on no row's position changed its result, and
+128 rows cost about as much as 8 on five robots and under a tenth of 8-row blocks on 350
+(``tests/test_residual_models.py`` checks the invariance on the shipped models)."""
 
 
 def predict_in_blocks(model: Any, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:

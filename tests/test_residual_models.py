@@ -234,3 +234,37 @@ def test_a_robots_action_does_not_depend_on_its_batch():
             actions[n] = policy.predict(obs[:n], episode_start=np.zeros(n, dtype=bool))
     np.testing.assert_array_equal(actions[5], actions[256][:5])
     np.testing.assert_array_equal(actions[1], actions[256][:1])
+
+
+@pytest.mark.parametrize(
+    "name", ["residual_ppo", "residual_mpc_ppo", "ppo", "sac"], ids=lambda n: n
+)
+def test_a_rows_network_output_does_not_depend_on_where_it_sits_in_the_batch(name):
+    """Each shipped network, as the evaluator calls it (``predict_in_blocks``): a row's
+    action is bit for bit the same alone, in any subset and in any order of the others.
+    (The test above keeps each robot at the same place in its block; at blocks of 8 rows
+    torch rounded odd places differently from even ones, which this one catches.)"""
+    import numpy as np
+
+    from agents.residual import load_residual_policy, predict_in_blocks
+    from agents.scratch import load_scratch_policy
+    from cable_env.sim.params import PlantParams
+
+    path = SHIPPED.parent / f"{name}.zip"
+    if name.startswith("residual"):
+        model = load_residual_policy(path, PlantParams(), 0.01).model
+    else:
+        model = load_scratch_policy(path, name).model
+    k = model.observation_space.shape[0]
+    rng = np.random.default_rng(0)
+    # inputs of every scale the observations take, well spread in each column
+    obs = (rng.normal(size=(300, k)) * rng.uniform(0.1, 2.0, size=k)).astype(np.float32)
+    actions = predict_in_blocks(model, obs)
+    assert actions.shape == (300, model.action_space.shape[0])
+    assert len(np.unique(actions, axis=0)) > 250  # distinct rows, not a saturated output
+    for _ in range(3):
+        order = rng.permutation(300)
+        np.testing.assert_array_equal(predict_in_blocks(model, obs[order]), actions[order])
+    for n in (1, 3, 37):
+        rows = rng.choice(300, n, replace=False)
+        np.testing.assert_array_equal(predict_in_blocks(model, obs[rows]), actions[rows])

@@ -127,7 +127,7 @@ def test_the_evaluator_scores_a_scratch_model_as_its_own_rollout(scratch_run, tm
     rmse = float(np.sqrt(np.mean(np.square(errors))))
     assert doc["per_scenario"]["paper"]["failure_rate"]["mean"] == float(terminated)
     scored = doc["per_scenario"]["paper"]["rmse_m"]["mean"]
-    # float32 rounding of the network's batches of 8 rows against single rows
+    # float32 rounding of the network's blocks of 128 rows against single rows
     assert scored == pytest.approx(rmse, rel=1e-6)
 
 

@@ -90,7 +90,7 @@ def test_rl_zoo_residual_model_is_scored_by_evaluate_like_in_its_own_env(tmp_pat
         errors.append(info["error_m"])
         done = terminated or truncated
     reference = float(np.sqrt(np.mean(np.square(errors))))
-    # The evaluator feeds the network blocks of 8 rows (agents.residual.INFERENCE_ROWS),
+    # The evaluator feeds the network blocks of 128 rows (agents.residual.INFERENCE_ROWS),
     # which torch rounds differently from one row: equal to float32 rounding, not bits.
     # A normalisation applied wrongly would move the score by far more.
     assert scored == pytest.approx(reference, rel=1e-6)
