@@ -51,7 +51,13 @@ def _ray_grid(address, entries, scenarios, seeds, make_policy, args, audits, bar
     if started:
         ray.init(address=None if address == "local" else address, include_dashboard=False)
     try:
-        task = ray.remote(_ray_part)
+        # One CPU per task, and one thread in it: the compiled kernels (numba) and the
+        # solver's pool would otherwise start a thread per core in every worker, and the
+        # workers would fight over the cores. The answers do not depend on the count
+        # (each robot's work is done whole by one thread).
+        task = ray.remote(num_cpus=1, runtime_env={"env_vars": {"NUMBA_NUM_THREADS": "1"}})(
+            _ray_part
+        )
         cells = {}
         for name in entries:
             model = models.get(name)
