@@ -38,10 +38,10 @@ def lq_minimiser(a, b, c, x0, q, t_ref, prev, w_rate, w_ref, u):
     p_mat = np.zeros((ns, ns))
     p_new = np.empty((ns, ns))
     pv = np.zeros(ns)
-    pv_new = np.empty(ns)
     y = np.empty((nu, ns))
     quu = np.empty((nu, nu))
     low = np.empty((nu, nu))
+    inv = np.empty(nu)  # 1 / diag(L)
     rhs = np.empty((nu, ns + 1))  # [Q_us | q_u], kept for the update of P
     e = np.empty(ns)
     pa = np.empty((nx, nx))
@@ -50,26 +50,31 @@ def lq_minimiser(a, b, c, x0, q, t_ref, prev, w_rate, w_ref, u):
         p_mat[r, r] = q[r]
     for k in range(h - 1, -1, -1):
         am, bm = a[k], b[k]
-        for j in range(nu):  # Y = B̃ᵀ P, B̃ = [B; I]
+        for j in range(nu):  # Y = B̃ᵀ P, B̃ = [B; I], over B's nonzeros
             for col in range(ns):
-                acc = p_mat[nx + j, col]
-                for t in range(nx):
-                    acc += bm[t, j] * p_mat[t, col]
-                y[j, col] = acc
+                y[j, col] = p_mat[nx + j, col]
+        for t in range(nx):
+            for j in range(nu):
+                btj = bm[t, j]
+                if btj != 0.0:
+                    for col in range(ns):
+                        y[j, col] += btj * p_mat[t, col]
         for j in range(nu):  # Q_uu = (2 w_Δ + 2 w_T) I + Y B̃
             for l in range(nu):
                 acc = y[j, nx + l] + (ru if j == l else 0.0)
                 for t in range(nx):
                     acc += y[j, t] * bm[t, l]
                 quu[j, l] = acc
-        for j in range(nu):  # Q_us = [Y_x A, −2 w_Δ I] (Ã = diag(A, 0), rate cross term)
+        # Q_us = [Y_x A, −2 w_Δ I] (Ã = diag(A, 0), rate cross term), over A's nonzeros
+        rhs[:, :] = 0.0
+        for t in range(nx):
             for col in range(nx):
-                acc = 0.0
-                for t in range(nx):
-                    acc += y[j, t] * am[t, col]
-                rhs[j, col] = acc
-            for l in range(nu):
-                rhs[j, nx + l] = -w2 if j == l else 0.0
+                atc = am[t, col]
+                if atc != 0.0:
+                    for j in range(nu):
+                        rhs[j, col] += y[j, t] * atc
+        for j in range(nu):
+            rhs[j, nx + j] = -w2
         for r in range(ns):  # e = P c̃ + p, c̃ = (c_k, T_ref,k − T_ref,k+1)
             acc = pv[r]
             for t in range(nx):
@@ -96,51 +101,56 @@ def lq_minimiser(a, b, c, x0, q, t_ref, prev, w_rate, w_ref, u):
                 for l in range(j):
                     acc -= low[i, l] * low[j, l]
                 low[i, j] = acc / d
+        for j in range(nu):
+            inv[j] = 1.0 / low[j, j]
         for col in range(ns + 1):  # gain = −Q_uu⁻¹ rhs, keeping Q_us in rhs for P
             for j in range(nu):
                 acc = rhs[j, col]
                 for l in range(j):
                     acc -= low[j, l] * gain[k, l, col]
-                gain[k, j, col] = acc / low[j, j]
+                gain[k, j, col] = acc * inv[j]
             for j in range(nu - 1, -1, -1):
                 acc = gain[k, j, col]
                 for l in range(j + 1, nu):
                     acc -= low[l, j] * gain[k, l, col]
-                gain[k, j, col] = acc / low[j, j]
-        for j in range(nu):
-            for col in range(ns + 1):
+                gain[k, j, col] = acc * inv[j]
+            for j in range(nu):
                 gain[k, j, col] = -gain[k, j, col]
         if k == 0:
             break
-        # P_k = diag(Q + Aᵀ P_xx A, 2 w_Δ I) + Q_usᵀ K,  p_k = (Aᵀ e_x, 0) + Q_usᵀ k
-        for r in range(nx):
+        # P_k = diag(Q + Aᵀ P_xx A, 2 w_Δ I) + Q_usᵀ K,  p_k = (Aᵀ e_x, 0) + Q_usᵀ k.
+        # A is sparse (identity and lag blocks, W's columns) and P symmetric: the
+        # products run over A's nonzeros and P's lower triangle, mirrored.
+        pa[:, :] = 0.0  # P_xx A
+        for t in range(nx):
             for col in range(nx):
-                acc = 0.0
-                for t in range(nx):
-                    acc += p_mat[r, t] * am[t, col]
-                pa[r, col] = acc
+                atc = am[t, col]
+                if atc != 0.0:
+                    for r in range(nx):
+                        pa[r, col] += p_mat[r, t] * atc
+        p_new[:, :] = 0.0  # Aᵀ (P_xx A), lower triangle
+        for t in range(nx):
+            for r in range(nx):
+                atr = am[t, r]
+                if atr != 0.0:
+                    for col in range(r + 1):
+                        p_new[r, col] += atr * pa[t, col]
         for r in range(ns):
-            for col in range(ns):
-                acc = 0.0
-                if r < nx and col < nx:
-                    for t in range(nx):
-                        acc += am[t, r] * pa[t, col]
-                    if r == col:
-                        acc += q[r]
-                elif r == col:
-                    acc = w2
+            for col in range(r + 1):
+                acc = p_new[r, col] if r < nx else 0.0
+                if r == col:
+                    acc += q[r] if r < nx else w2
                 for j in range(nu):
                     acc += rhs[j, r] * gain[k, j, col]
-                p_new[r, col] = acc
+                p_mat[r, col] = acc
+                p_mat[col, r] = acc
             acc = 0.0
             if r < nx:
                 for t in range(nx):
                     acc += am[t, r] * e[t]
             for j in range(nu):
                 acc += rhs[j, r] * gain[k, j, ns]
-            pv_new[r] = acc
-        p_mat[:, :] = p_new
-        pv[:] = pv_new
+            pv[r] = acc
     s = np.empty(ns)
     s_next = np.empty(ns)
     for r in range(nx):

@@ -97,3 +97,38 @@ def test_an_edit_to_an_inlined_callee_recompiles_and_an_unedited_rerun_loads(tmp
     # Gravity 2 g against tensions that balance 1 g: a free fall of g for 0.2 s, less the
     # small restoring pull of the cables as the payload drops, ½ g t² ≈ 0.196 m.
     assert -0.2 < edited["dz"] < -0.15
+
+
+def test_a_registered_folders_kernels_are_stamped_with_its_sources_and_the_physics(tmp_path):
+    """``baselines`` registers its folder: the MPC's step kernel (which links the Riccati
+    and condensing kernels of other files and inlines the physics' allocation) carries a
+    stamp that changes with any file of the folder, so an edit to ``riccati.py`` alone
+    recompiles it. A file outside every registered folder is left to numba."""
+    import baselines.mpc
+    from cable_env.sim import kernel_cache
+
+    locator = baselines.mpc._qp_kernel._cache._impl.locator
+    assert isinstance(locator, kernel_cache.PackageInTreeLocator)
+    assert locator.get_source_stamp()[0] == kernel_cache.source_digest()
+
+    folder = tmp_path / "pkg"
+    folder.mkdir()
+    (folder / "kernels.py").write_text("def f():\n    return 1\n")
+    (folder / "callee.py").write_text("X = 1\n")
+    outside = tmp_path / "other.py"
+    outside.write_text("def g():\n    return 2\n")
+
+    def f():
+        return 1
+
+    assert kernel_cache.PackageInTreeLocator.from_function(f, str(folder / "kernels.py")) is None
+    kernel_cache.register(folder)
+    try:
+        found = kernel_cache.PackageInTreeLocator.from_function(f, str(folder / "kernels.py"))
+        before = found.get_source_stamp()
+        assert before == (kernel_cache.source_digest(), kernel_cache.source_digest(folder))
+        (folder / "callee.py").write_text("X = 2\n")  # only a callee's file changes
+        assert found.get_source_stamp() != before
+        assert kernel_cache.PackageInTreeLocator.from_function(f, str(outside)) is None
+    finally:
+        kernel_cache._REGISTERED.remove(folder.resolve())

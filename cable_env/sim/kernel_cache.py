@@ -14,9 +14,14 @@ Compiled task code above the physics (:mod:`cable_env.task`, which inlines the k
 reads its row layouts) is stamped with the same digest joined to the digest of its own
 folder, so an edit to either recompiles it.
 
+A package above this one whose compiled functions call the physics' (``baselines``: the
+MPC's step kernel inlines the tension allocation and links its Riccati and condensing
+kernels) calls :func:`register` with its folder before its compiled modules load: its
+functions are stamped with this folder's digest joined to the digest of its own folder.
+
 :func:`install` puts the locators first in numba's list; importing :mod:`cable_env.sim`
-calls it before any compiled module is imported. Functions outside the package are
-untouched.
+calls it before any compiled module is imported. Functions outside the package and the
+registered folders are untouched.
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ from pathlib import Path
 
 from numba.core import caching
 
-__all__ = ["install", "source_digest"]
+__all__ = ["install", "register", "source_digest"]
 
 SIM_DIR = Path(__file__).resolve().parent
 PACKAGE_DIR = SIM_DIR.parent  # compiled task modules above sim/ are stamped too
@@ -62,20 +67,42 @@ def source_digest(folder: Path = SIM_DIR) -> str:
     return _memo[key]
 
 
-def _relative(py_file: str) -> Path | None:
+# Folders of other packages registered for the stamp (see register).
+_REGISTERED: list[Path] = []
+
+
+def register(folder: str | Path) -> None:
+    """Stamp the compiled functions defined under ``folder`` (another package, whose
+    kernels call the physics') with the sim digest and the digest of ``folder``, so an
+    edit to either recompiles them. Call it before that package's compiled modules are
+    imported (idempotent)."""
+    folder = Path(folder).resolve()
+    if folder not in _REGISTERED:
+        _REGISTERED.append(folder)
+
+
+def _root(py_file: str) -> tuple[Path, Path] | None:
+    """(the package or registered folder holding ``py_file``, its path relative to it)."""
     try:
-        return Path(py_file).resolve().relative_to(PACKAGE_DIR)
-    except (OSError, ValueError):
+        path = Path(py_file).resolve()
+    except OSError:
         return None
+    for root in (PACKAGE_DIR, *_REGISTERED):
+        if path.is_relative_to(root):
+            return root, path.relative_to(root)
+    return None
 
 
 class _PackageStamp:
     """Mixin: a compiled function in sim/ is stamped with the sim digest; one in another
     subpackage with that digest and its own subpackage's; one in a plain module of the
-    package with the sim digest and its file's own stamp."""
+    package with the sim digest and its file's own stamp; one in a registered folder
+    with the sim digest and that folder's."""
 
     def get_source_stamp(self):
-        rel = _relative(self._py_file)
+        root, rel = _root(self._py_file)
+        if root != PACKAGE_DIR:  # a registered folder
+            return source_digest(), source_digest(root)
         if rel.parts[0] == "sim":
             return source_digest()
         if len(rel.parts) > 1:
@@ -84,7 +111,7 @@ class _PackageStamp:
 
     @classmethod
     def from_function(cls, py_func, py_file):
-        if _relative(py_file) is None:
+        if _root(py_file) is None:
             return None
         return super().from_function(py_func, py_file)
 
