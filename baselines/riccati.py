@@ -36,7 +36,7 @@ def lq_minimiser(a, b, c, x0, q, t_ref, prev, w_rate, w_ref, u):
     ns = nx + nu
     w2, ru = 2.0 * w_rate, 2.0 * (w_rate + w_ref)
     p_mat = np.zeros((ns, ns))
-    p_new = np.empty((ns, ns))
+    apa = np.empty((nx, nx))  # Aᵀ P_xx A, lower triangle
     pv = np.zeros(ns)
     y = np.empty((nu, ns))
     quu = np.empty((nu, nu))
@@ -128,16 +128,16 @@ def lq_minimiser(a, b, c, x0, q, t_ref, prev, w_rate, w_ref, u):
                 if atc != 0.0:
                     for r in range(nx):
                         pa[r, col] += p_mat[r, t] * atc
-        p_new[:, :] = 0.0  # Aᵀ (P_xx A), lower triangle
+        apa[:, :] = 0.0
         for t in range(nx):
             for r in range(nx):
                 atr = am[t, r]
                 if atr != 0.0:
                     for col in range(r + 1):
-                        p_new[r, col] += atr * pa[t, col]
+                        apa[r, col] += atr * pa[t, col]
         for r in range(ns):
             for col in range(r + 1):
-                acc = p_new[r, col] if r < nx else 0.0
+                acc = apa[r, col] if r < nx else 0.0
                 if r == col:
                     acc += q[r] if r < nx else w2
                 for j in range(nu):

@@ -257,7 +257,7 @@ def test_a_rows_network_output_does_not_depend_on_where_it_sits_in_the_batch(nam
         model = load_scratch_policy(path, name).model
     k = model.observation_space.shape[0]
     rng = np.random.default_rng(0)
-    # inputs of every scale the observations take, well spread in each column
+    # columns of scales 0.1 to 2: spread enough that few outputs saturate at the bounds
     obs = (rng.normal(size=(300, k)) * rng.uniform(0.1, 2.0, size=k)).astype(np.float32)
     actions = predict_in_blocks(model, obs)
     assert actions.shape == (300, model.action_space.shape[0])
